@@ -1,0 +1,98 @@
+#include "kernels/integrate.hpp"
+
+#include <cmath>
+
+namespace dempack::kernels {
+
+namespace {
+
+template <class E, bool Gravity, bool Background>
+double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end) {
+  const double dtk = p.dt_kick, dtd = p.dt_drift;
+  // Enabled walls: signed-distance origin, sign, and the normal towards the wall.
+  struct WallDef { int axis; double origin, sign, nx, ny; };
+  WallDef defs[4];
+  int nw = 0;
+  if (p.walls[kWallLeft]) defs[nw++] = {0, 0.0, 1.0, -1.0, 0.0};
+  if (p.walls[kWallRight]) defs[nw++] = {0, p.width, -1.0, 1.0, 0.0};
+  if (p.walls[kWallBottom]) defs[nw++] = {1, 0.0, 1.0, 0.0, -1.0};
+  if (p.walls[kWallTop]) defs[nw++] = {1, p.height, -1.0, 0.0, 1.0};
+  int wall_index[4];
+  {
+    int w = 0;
+    for (int k = 0; k < 4; ++k)
+      if (p.walls[k]) wall_index[w++] = k;
+  }
+  double maxd2 = 0.0;
+  bool bad = false;
+  for (std::size_t i = begin; i < end; ++i) {
+    double fx = s.fx[i], fy = s.fy[i], tq = s.tq[i];
+    const double r = s.r[i];
+    const double rw = E::rotation ? r * s.omega[i] : 0.0;
+    for (int w = 0; w < nw; ++w) {
+      const WallDef& d = defs[w];
+      const double c = d.axis == 0 ? s.x[i] : s.y[i];
+      const double dist = (c - d.origin) * d.sign;
+      double& delta = s.wall_delta[static_cast<std::size_t>(wall_index[w])][i];
+      if (dist < r) {
+        const auto f = wall_force<E>(p.law, dist, d.nx, d.ny, r, s.vx[i], s.vy[i], rw, s.m[i], delta);
+        fx += f.fx;
+        fy += f.fy;
+        if constexpr (E::rotation) tq += r * f.ft;
+      } else {
+        delta = 0.0;
+      }
+    }
+    if constexpr (Background) {
+      fx -= p.gamma_b * s.vx[i];
+      fy -= p.gamma_b * s.vy[i];
+    }
+    double ax = fx * s.inv_m[i], ay = fy * s.inv_m[i];
+    if constexpr (Gravity) ay -= p.g;
+    const double vx = s.vx[i] + ax * dtk, vy = s.vy[i] + ay * dtk;
+    s.vx[i] = vx;
+    s.vy[i] = vy;
+    const double x = s.x[i] + vx * dtd, y = s.y[i] + vy * dtd;
+    s.x[i] = x;
+    s.y[i] = y;
+    if constexpr (E::rotation) {
+      const double om = s.omega[i] + tq * s.inv_I[i] * dtk;
+      s.omega[i] = om;
+      s.theta[i] += om * dtd;
+    }
+    const double ddx = x - s.x_ref[i], ddy = y - s.y_ref[i];
+    const double d2 = ddx * ddx + ddy * ddy;
+    bad |= !(d2 == d2) || !std::isfinite(vx) || !std::isfinite(vy);
+    maxd2 = d2 > maxd2 ? d2 : maxd2;
+  }
+  return bad ? std::nan("") : maxd2;
+}
+
+template <class E>
+FinishFn pick_field(const FinishKey& k) {
+  if (k.gravity && k.background) return &finish<E, true, true>;
+  if (k.gravity) return &finish<E, true, false>;
+  if (k.background) return &finish<E, false, true>;
+  return &finish<E, false, false>;
+}
+
+template <Damping D>
+FinishFn pick_contact(const FinishKey& k) {
+  if (k.friction && k.rotation) return pick_field<PairEffects<D, true, true, false>>(k);
+  if (k.friction) return pick_field<PairEffects<D, true, false, false>>(k);
+  if (k.rotation) return pick_field<PairEffects<D, false, true, false>>(k);  // free spin
+  return pick_field<PairEffects<D, false, false, false>>(k);
+}
+
+}  // namespace
+
+FinishFn select_finish_kernel(const FinishKey& key) {
+  switch (key.damping) {
+    case Damping::None: return pick_contact<Damping::None>(key);
+    case Damping::Gamma: return pick_contact<Damping::Gamma>(key);
+    case Damping::Restitution: return pick_contact<Damping::Restitution>(key);
+  }
+  return nullptr;
+}
+
+}  // namespace dempack::kernels

@@ -1,0 +1,38 @@
+// Per-particle part of a step: wall contacts, gravity, background friction, and the
+// leapfrog update (SPEC 5, 6), fused into one pass over the storage.
+//
+// Leapfrog with half-step velocities: the stored v and omega are v(t - dt/2). A step
+// computes the forces F(t) from r(t) and v(t - dt/2), then
+//   v(t + dt/2) = v(t - dt/2) + F(t)/m * dt_kick,   r(t + dt) = r(t) + v(t + dt/2) * dt.
+// The first step uses dt_kick = dt/2 (v(dt/2) = v0 + a0 dt/2), which makes the scheme
+// exact for constant acceleration. Gravity enters as an acceleration (-g), not as a
+// force divided by the mass, so free fall has no mass round-off.
+#pragma once
+
+#include <cstddef>
+
+#include "kernels/force_law.hpp"
+#include "runtime/store.hpp"
+
+namespace dempack::kernels {
+
+struct StepParams {
+  LawParams law;
+  double width = 0, height = 0;
+  bool walls[4] = {true, true, true, true};  // left, right, bottom, top
+  double g = 0;        // used when gravity is on
+  double gamma_b = 0;  // used when background friction is on
+  double dt_kick = 0, dt_drift = 0;
+};
+
+struct FinishKey {
+  Damping damping = Damping::None;
+  bool friction = false, rotation = false, gravity = false, background = false;
+};
+
+// Returns the largest squared displacement since the last list build in [begin, end)
+// (NaN if any position became non-finite).
+using FinishFn = double (*)(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end);
+FinishFn select_finish_kernel(const FinishKey& key);
+
+}  // namespace dempack::kernels

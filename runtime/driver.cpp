@@ -1,0 +1,286 @@
+#include "runtime/driver.hpp"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+
+#include "analysis/observables.hpp"
+#include "dempack_build_info.hpp"
+#include "runtime/check.hpp"
+#include "runtime/h5md.hpp"
+
+namespace dempack {
+
+namespace fs = std::filesystem;
+
+std::string hash_hex(std::uint64_t h) {
+  char buf[17];
+  std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(h));
+  return buf;
+}
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+struct Progress {
+  bool tty = false, quiet = false;
+  Clock::time_point start = Clock::now(), last = Clock::now();
+  double last_frac = -1;
+  std::size_t n = 0;
+
+  void update(double frac, double t_sim, std::int64_t steps, bool final = false) {
+    if (quiet) return;
+    const auto now = Clock::now();
+    const double wall = std::chrono::duration<double>(now - start).count();
+    const double since = std::chrono::duration<double>(now - last).count();
+    if (!final && tty && since < 0.2) return;
+    if (!final && !tty && since < 10.0 && frac - last_frac < 0.1) return;
+    last = now;
+    last_frac = frac;
+    const double rate = wall > 0 ? static_cast<double>(steps) * static_cast<double>(n) / wall : 0.0;
+    const double eta = frac > 0 ? wall * (1.0 - frac) / frac : 0.0;
+    char line[200];
+    if (tty) {
+      const int width = 30, fill = static_cast<int>(std::lround(frac * width));
+      std::string bar(static_cast<std::size_t>(fill), '#');
+      bar.resize(width, ' ');
+      std::snprintf(line, sizeof line, "\r[%s] %5.1f%%  t = %7.3f ms  %.3g particle-steps/s  ETA %5.0f s ", bar.c_str(),
+                    100 * frac, t_sim * 1e3, rate, eta);
+      std::cerr << line << (final ? "\n" : "") << std::flush;
+    } else {
+      std::snprintf(line, sizeof line, "progress %5.1f%%  t = %.3f ms  %.3g particle-steps/s  ETA %.0f s", 100 * frac,
+                    t_sim * 1e3, rate, eta);
+      std::cerr << line << '\n';
+    }
+  }
+};
+
+void write_atomically(const fs::path& path, const std::string& text) {
+  const fs::path tmp = path.string() + ".tmp";
+  {
+    std::ofstream f(tmp);
+    if (!f) throw std::runtime_error("cannot write " + tmp.string());
+    f << text;
+    f.flush();
+    if (!f) throw std::runtime_error("write failed: " + tmp.string());
+  }
+  fs::rename(tmp, path);
+}
+
+double inner_margin(const SceneConfig& sc, double rmax) {
+  return sc.inner_margin > 0.0 ? sc.inner_margin : 4.0 * 2.0 * rmax;
+}
+
+}  // namespace
+
+RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
+  RunOutcome out;
+  const CheckReport check = check_scene(sc);
+  if (!check.ok()) {
+    for (const auto& e : check.errors) std::cerr << (opt.force ? "warning (forced): " : "dempack: refused: ") << e << '\n';
+    if (!opt.force) {
+      std::cerr << "dempack: `dempack check " << sc.source_path << "` explains the numbers; --force runs anyway\n";
+      out.exit_code = kExitCheckRefused;
+      return out;
+    }
+  }
+  for (const auto& w : check.warnings) std::cerr << "warning: " << w << '\n';
+
+  const fs::path dir(opt.out_dir);
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec || !fs::is_directory(dir)) {
+    std::cerr << "dempack: cannot create output folder " << dir << ": " << ec.message() << '\n';
+    out.exit_code = kExitError;
+    return out;
+  }
+  fs::remove(dir / "summary.json", ec);  // a stale summary must not mark this run complete
+
+  const auto wall0 = Clock::now();
+  Simulation sim(sc, opt.engine);
+  const std::size_t n = sim.store().n;
+  std::unique_ptr<H5mdWriter> traj;
+  if (opt.write_trajectory) {
+    traj = std::make_unique<H5mdWriter>((dir / "trajectory.h5").string(), n, sc.width, sc.height, DEMPACK_VERSION);
+    traj->set_parameter("scene", sc.name);
+    traj->set_parameter("scene_file", sc.source_path);
+    traj->set_parameter("seed", static_cast<double>(sc.seed));
+    traj->set_parameter("dt", sc.dt);
+    traj->set_parameter("effects", sim.effects().describe());
+  }
+  const double margin = inner_margin(sc, sim.store().n ? *std::max_element(sim.store().r.begin(), sim.store().r.begin() + static_cast<std::ptrdiff_t>(n)) : 0.0);
+
+  auto write_frame = [&] {
+    if (!traj) return;
+    const auto o = sim.id_ordered();
+    FrameView f;
+    f.step = sim.steps();
+    f.time = sim.time();
+    f.x = o.x.data();
+    f.y = o.y.data();
+    f.vx = o.vx.data();
+    f.vy = o.vy.data();
+    f.theta = o.theta.data();
+    f.omega = o.omega.data();
+    f.radius = o.r.data();
+    f.id = o.id.data();
+    traj->append_frame(f);
+  };
+  struct Sample { double packing = 0, packing_corr = 0, height = 0, z = 0, ek = 0, ek_rot = 0; };
+  auto measure = [&] {
+    Sample s;
+    const auto o = sim.id_ordered();
+    analysis::Config c{n, o.x.data(), o.y.data(), o.r.data(), sc.width, sc.height};
+    const auto pd = analysis::packing_density(c);
+    s.packing = pd.plain;
+    s.packing_corr = pd.overlap_corrected;
+    s.height = pd.height;
+    s.z = analysis::coordination(c, margin).mean;
+    const auto [et, er] = sim.kinetic_energy();
+    s.ek = et + er;
+    s.ek_rot = er;
+    return s;
+  };
+  auto sample_observables = [&] {
+    if (!traj) return;
+    const Sample s = measure();
+    const auto st = sim.steps();
+    const double t = sim.time();
+    traj->append_observable("kinetic_energy", "J", st, t, s.ek);
+    traj->append_observable("kinetic_energy_rotational", "J", st, t, s.ek_rot);
+    traj->append_observable("packing_density", "1", st, t, s.packing);
+    traj->append_observable("packing_density_overlap_corrected", "1", st, t, s.packing_corr);
+    traj->append_observable("top_height", "m", st, t, s.height);
+    traj->append_observable("coordination_number", "1", st, t, s.z);
+  };
+
+  const double dt = sc.dt;
+  auto steps_of = [&](double t) { return static_cast<std::int64_t>(std::llround(t / dt)); };
+  const std::int64_t total = sc.stop == StopRule::Duration ? steps_of(sc.duration) : steps_of(sc.settle_max_time);
+  const std::int64_t frame_every = sc.trajectory_interval > 0 ? std::max<std::int64_t>(1, steps_of(sc.trajectory_interval)) : 0;
+  const std::int64_t obs_every = sc.observables_interval > 0 ? std::max<std::int64_t>(1, steps_of(sc.observables_interval)) : 0;
+  const std::int64_t settle_every = std::max<std::int64_t>(1, steps_of(sc.settle_check_interval));
+  const std::int64_t progress_every = std::max<std::int64_t>(1, std::min<std::int64_t>(total / 200 + 1, 2000));
+
+  Progress prog;
+  prog.tty = isatty(STDERR_FILENO) != 0;
+  prog.quiet = opt.quiet;
+  prog.n = n;
+  if (!opt.quiet)
+    std::cerr << "dempack: " << sc.name << ", N = " << n << ", " << total << " steps max ("
+              << (sc.stop == StopRule::Duration ? "fixed duration" : "until settled") << "), " << sim.threads()
+              << " thread(s)" << (opt.engine.deterministic ? ", deterministic" : "") << "\n  effects: " << sim.effects().describe()
+              << "\n  output: " << dir.string() << '\n';
+
+  write_frame();
+  if (obs_every) sample_observables();
+  double peak = 0.0, t_peak = 0.0, settle_time = -1.0;
+  std::string stop_reason = sc.stop == StopRule::Duration ? "duration" : "time_cap";
+  std::string failure;
+  try {
+    while (sim.steps() < total) {
+      std::int64_t next = total;
+      const std::int64_t s = sim.steps();
+      auto upto = [&](std::int64_t every) { if (every) next = std::min(next, (s / every + 1) * every); };
+      upto(frame_every);
+      upto(obs_every);
+      if (sc.stop == StopRule::Settled) upto(settle_every);
+      upto(progress_every);
+      sim.run_steps(next - s);
+      const std::int64_t now = sim.steps();
+      if (frame_every && now % frame_every == 0) write_frame();
+      if (obs_every && now % obs_every == 0) sample_observables();
+      if (sc.stop == StopRule::Settled && now % settle_every == 0) {
+        const auto [et, er] = sim.kinetic_energy();
+        const double ek = et + er;
+        if (ek > peak) {
+          peak = ek;
+          t_peak = sim.time();
+        } else if (peak > 0.0 && ek < sc.settle_fraction * peak) {
+          settle_time = sim.time();
+          stop_reason = "settled";
+          break;
+        }
+      }
+      prog.update(static_cast<double>(now) / static_cast<double>(total), sim.time(), now);
+    }
+  } catch (const SimulationError& e) {
+    failure = e.what();
+  }
+  prog.update(static_cast<double>(sim.steps()) / static_cast<double>(std::max<std::int64_t>(total, 1)), sim.time(), sim.steps(), true);
+  if (!failure.empty()) {
+    if (traj) traj->close();
+    std::cerr << "dempack: simulation stopped: " << failure << "\n  frames written so far stay readable in "
+              << (dir / "trajectory.h5").string() << '\n';
+    out.exit_code = kExitSimulationError;
+    return out;
+  }
+  if (traj && (frame_every == 0 || sim.steps() % frame_every != 0)) write_frame();
+  if (traj && obs_every && sim.steps() % obs_every != 0) sample_observables();
+  if (traj) traj->close();
+  const double wall = std::chrono::duration<double>(Clock::now() - wall0).count();
+
+  const Sample fin = measure();
+  const auto& pt = sim.phase_times();
+  std::size_t outside = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto& s = sim.store();
+    if (s.x[i] < 0 || s.x[i] > sc.width || s.y[i] < 0 || s.y[i] > sc.height) ++outside;
+  }
+  nlohmann::json j;
+  j["scene"] = sc.name;
+  j["scene_file"] = sc.source_path;
+  j["seed"] = sc.seed;
+  j["threads"] = sim.threads();
+  j["deterministic"] = opt.engine.deterministic;
+  j["n_particles"] = n;
+  j["steps"] = sim.steps();
+  j["dt_s"] = dt;
+  j["simulated_time_s"] = sim.time();
+  j["wall_time_s"] = wall;
+  const double loop = pt.pair + pt.neighbor + pt.sort + pt.integrate;
+  j["particle_steps_per_s"] = loop > 0 ? static_cast<double>(sim.steps()) * static_cast<double>(n) / loop : 0.0;
+  j["packing_density"] = fin.packing;
+  j["packing_density_overlap_corrected"] = fin.packing_corr;
+  j["top_height_m"] = fin.height;
+  j["coordination_number"] = fin.z;
+  j["inner_margin_m"] = margin;
+  j["kinetic_energy_J"] = fin.ek;
+  j["kinetic_energy_rotational_J"] = fin.ek_rot;
+  j["state_hash"] = hash_hex(sim.state_hash());
+  j["stop_rule"] = sc.stop == StopRule::Duration ? "duration" : "settled";
+  j["stop_reason"] = stop_reason;
+  if (sc.stop == StopRule::Settled) {
+    j["peak_kinetic_energy_J"] = peak;
+    j["peak_time_s"] = t_peak;
+    j["settle_time_s"] = settle_time >= 0 ? nlohmann::json(settle_time) : nlohmann::json(nullptr);
+    j["settle_fraction"] = sc.settle_fraction;
+  }
+  j["particles_outside_box"] = outside;
+  j["max_relative_overlap"] = sim.max_relative_overlap();
+  j["effects"] = sim.effects().describe();
+  j["neighbor"] = {{"skin_m", sim.skin()}, {"list_builds", sim.list_builds()}, {"entries", sim.neighbors().entries()}};
+  j["phase_times_s"] = {{"pair", pt.pair}, {"neighbor", pt.neighbor}, {"sort", pt.sort}, {"integrate", pt.integrate},
+                        {"other", std::max(0.0, wall - loop)}};
+  j["placement_attempts"] = sim.placement_attempts();
+  j["check"] = {{"omega_dt_pair", check.omega_dt_pair}, {"omega_dt_wall", check.omega_dt_wall}, {"passed", check.ok()}};
+  j["version"] = DEMPACK_VERSION;
+  j["build"] = DEMPACK_BUILD_FLAGS;
+  write_atomically(dir / "summary.json", j.dump(2) + "\n");
+  if (!opt.quiet)
+    std::cerr << "dempack: " << stop_reason << " after " << sim.steps() << " steps (" << sim.time() * 1e3 << " ms) in "
+              << wall << " s; packing density " << fin.packing << ", z = " << fin.z << '\n';
+  std::cout << dir.string() << '\n';
+  out.summary = std::move(j);
+  return out;
+}
+
+}  // namespace dempack

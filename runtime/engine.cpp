@@ -1,0 +1,353 @@
+#include "runtime/engine.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <numbers>
+#include <sstream>
+#include <thread>
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/parallel_reduce.h>
+
+#include "runtime/placement.hpp"
+
+namespace dempack {
+
+namespace {
+constexpr std::size_t kGrain = 512;
+
+using Clock = std::chrono::steady_clock;
+double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+struct Fnv {
+  std::uint64_t h = 0xcbf29ce484222325ull;
+  template <class T>
+  void add(const T& v) {
+    unsigned char b[sizeof(T)];
+    std::memcpy(b, &v, sizeof(T));
+    for (unsigned char c : b) {
+      h ^= c;
+      h *= 0x100000001b3ull;
+    }
+  }
+};
+}  // namespace
+
+std::string ResolvedEffects::describe() const {
+  std::ostringstream o;
+  const char* damp = damping == kernels::Damping::None ? "off" : damping == kernels::Damping::Gamma ? "gamma_n" : "restitution";
+  o << "gravity " << (gravity ? "on" : "off") << ", normal damping " << damp << ", friction "
+    << (friction ? "on" : "off") << ", rotation " << (rotation ? "on" : "off") << ", attraction "
+    << (attraction ? "on" : "off") << ", background friction " << (background ? "on" : "off") << ", walls";
+  const char* names[4] = {"left", "right", "bottom", "top"};
+  bool any = false;
+  for (int k = 0; k < 4; ++k)
+    if (walls[static_cast<std::size_t>(k)]) {
+      o << ' ' << names[k];
+      any = true;
+    }
+  if (!any) o << " none";
+  return o.str();
+}
+
+ResolvedEffects resolve_effects(const SceneConfig& sc) {
+  ResolvedEffects e;
+  const auto& sw = sc.effects;
+  e.gravity = sw.gravity && sc.gravity != 0.0;
+  if (sw.normal_damping) {
+    if (sc.damping_input == DampingInput::Gamma && sc.gamma_n > 0.0) e.damping = kernels::Damping::Gamma;
+    if (sc.damping_input == DampingInput::Restitution && sc.restitution < 1.0) e.damping = kernels::Damping::Restitution;
+  }
+  e.friction = sw.friction && sc.mu_s > 0.0;
+  e.rotation = sw.rotation;
+  e.attraction = sw.attraction && sc.epsilon_min != 0.0;
+  e.background = sw.background_friction && sc.gamma_b > 0.0;
+  e.walls = {sc.walls.left, sc.walls.right, sc.walls.bottom, sc.walls.top};
+  return e;
+}
+
+kernels::LawParams law_params(const SceneConfig& sc) {
+  kernels::LawParams p;
+  p.kn = sc.kn;
+  p.kt = sc.kt;
+  p.inv_kt = sc.kt > 0.0 ? 1.0 / sc.kt : 0.0;
+  p.gamma_n = sc.gamma_n;
+  if (sc.damping_input == DampingInput::Restitution && sc.restitution < 1.0) {
+    const double le = std::log(sc.restitution);
+    const double zeta = -le / std::sqrt(std::numbers::pi * std::numbers::pi + le * le);
+    p.zeta2_sqrt_kn = 2.0 * zeta * std::sqrt(sc.kn);
+  }
+  p.gamma_t = sc.gamma_t;
+  p.mu_s = sc.mu_s;
+  p.mu_d = sc.mu_d;
+  p.dt = sc.dt;
+  const double eps = std::fabs(sc.epsilon_min);
+  p.eps24 = 24.0 * eps;
+  p.sigma2_factor = std::pow(2.0, -1.0 / 3.0);
+  p.cut2_factor = sc.cutoff_factor * sc.cutoff_factor;
+  if (sc.shifted_force) {
+    const double c6 = 0.5 / std::pow(sc.cutoff_factor, 6);
+    p.shift_k = 24.0 * eps * c6 * (1.0 - 2.0 * c6) / sc.cutoff_factor;
+  }
+  return p;
+}
+
+Simulation::Simulation(const SceneConfig& scene, const EngineOptions& opt) : scene_(scene), opt_(opt) {
+  if (!scene.explicit_particles.empty()) {
+    init_state(scene.explicit_particles);
+  } else {
+    PlacementResult pr = place_particles(scene);
+    placement_attempts_ = pr.attempts;
+    init_state(pr.particles);
+  }
+}
+
+Simulation::Simulation(const SceneConfig& scene, const std::vector<ParticleInit>& init, const EngineOptions& opt)
+    : scene_(scene), opt_(opt) {
+  init_state(init);
+}
+
+Simulation::~Simulation() = default;
+
+void Simulation::init_state(const std::vector<ParticleInit>& init) {
+  threads_ = opt_.threads > 0 ? opt_.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  arena_ = std::make_unique<tbb::task_arena>(threads_);
+  const std::size_t n = init.size();
+  store_.resize(n);
+  double rmax = 0.0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const ParticleInit& p = init[i];
+    store_.x[i] = p.x;
+    store_.y[i] = p.y;
+    store_.vx[i] = p.vx;
+    store_.vy[i] = p.vy;
+    store_.theta[i] = p.theta;
+    store_.omega[i] = p.omega;
+    store_.r[i] = p.r;
+    store_.m[i] = scene_.mass_of(p.r);
+    store_.inv_m[i] = 1.0 / store_.m[i];
+    store_.inv_I[i] = 2.0 / (store_.m[i] * p.r * p.r);  // disk: I = m R^2 / 2
+    rmax = std::max(rmax, p.r);
+  }
+  double rmin = rmax;
+  for (const auto& p : init) rmin = std::min(rmin, p.r);
+  effects_ = resolve_effects(scene_);
+  policy_.attraction = effects_.attraction;
+  policy_.cutoff_factor = scene_.cutoff_factor;
+  policy_.skin = scene_.skin > 0.0 ? scene_.skin : 0.5 * rmin;
+  policy_.width = scene_.width;
+  policy_.height = scene_.height;
+  policy_.r_max = rmax;
+
+  pair_key_ = {effects_.damping, effects_.friction, effects_.rotation && effects_.friction, effects_.attraction,
+               opt_.deterministic};
+  pair_fn_ = kernels::select_pair_kernel(pair_key_);
+  finish_fn_ = kernels::select_finish_kernel(
+      {effects_.damping, effects_.friction, effects_.rotation, effects_.gravity, effects_.background});
+  step_params_.law = law_params(scene_);
+  step_params_.width = scene_.width;
+  step_params_.height = scene_.height;
+  for (int k = 0; k < 4; ++k) step_params_.walls[k] = effects_.walls[static_cast<std::size_t>(k)];
+  step_params_.g = scene_.gravity;
+  step_params_.gamma_b = scene_.gamma_b;
+  step_params_.dt_drift = scene_.dt;
+
+  for (std::size_t i = 0; i < n; ++i)
+    if (!std::isfinite(init[i].x) || !std::isfinite(init[i].y) || !std::isfinite(init[i].vx) ||
+        !std::isfinite(init[i].vy) || !std::isfinite(init[i].theta) || !std::isfinite(init[i].omega) ||
+        !(init[i].r > 0.0)) {
+      std::ostringstream m;
+      m << "initial state: particle " << i << " has a non-finite value or a non-positive radius";
+      throw SimulationError(m.str());
+    }
+  rebuild();
+  check_overlaps();
+}
+
+void Simulation::rebuild() {
+  const bool resort = force_resort_ || builds_since_sort_ + 1 >= static_cast<std::size_t>(std::max(1, scene_.sort_every));
+  const auto t0 = Clock::now();
+  arena_->execute([&] { rebuild_neighbors(store_, list_, policy_, resort); });
+  times_.neighbor += since(t0);
+  builds_since_sort_ = resort ? 0 : builds_since_sort_ + 1;
+  force_resort_ = false;
+  need_rebuild_ = false;
+}
+
+void Simulation::request_rebuild(bool resort) {
+  need_rebuild_ = true;
+  force_resort_ = force_resort_ || resort;
+}
+
+void Simulation::step() {
+  if (need_rebuild_) {
+    rebuild();
+    check_overlaps();
+  }
+  const std::size_t n = store_.n;
+  auto t0 = Clock::now();
+  arena_->execute([&] {
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, kGrain),
+                      [&](const auto& r) { pair_fn_(store_, list_, step_params_.law, r.begin(), r.end()); });
+  });
+  times_.pair += since(t0);
+  t0 = Clock::now();
+  step_params_.dt_kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt;
+  double maxd2 = 0.0;
+  arena_->execute([&] {
+    maxd2 = tbb::parallel_reduce(
+        tbb::blocked_range<std::size_t>(0, n, kGrain), 0.0,
+        [&](const auto& r, double acc) {
+          const double m = finish_fn_(store_, step_params_, r.begin(), r.end());
+          return (m > acc || m != m) ? m : acc;
+        },
+        [](double a, double b) { return (a > b || a != a) ? a : b; });
+  });
+  times_.integrate += since(t0);
+  ++steps_;
+  if (maxd2 != maxd2) fail_non_finite();
+  const double half = 0.5 * policy_.skin;
+  if (maxd2 > half * half) need_rebuild_ = true;
+}
+
+void Simulation::run_steps(std::int64_t count) {
+  for (std::int64_t k = 0; k < count; ++k) step();
+}
+
+void Simulation::fail_non_finite() {
+  const ParticleStore& s = store_;
+  std::ostringstream m;
+  m << "non-finite state at step " << steps_ << " (t = " << time() << " s): ";
+  int shown = 0;
+  std::vector<std::int64_t> bad;
+  for (std::size_t i = 0; i < s.n; ++i)
+    if (!std::isfinite(s.x[i]) || !std::isfinite(s.y[i]) || !std::isfinite(s.vx[i]) || !std::isfinite(s.vy[i]))
+      bad.push_back(s.id[i]);
+  std::sort(bad.begin(), bad.end());
+  m << bad.size() << " particle(s), ids";
+  for (auto id : bad) {
+    if (shown++ == 8) {
+      m << " ...";
+      break;
+    }
+    m << ' ' << id;
+  }
+  // Coincident centres give an undefined contact normal: name them if that is the cause.
+  for (std::size_t i = 0; i < s.n; ++i)
+    for (auto k = static_cast<std::size_t>(list_.start[i]); k < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++k) {
+      const auto j = static_cast<std::size_t>(list_.j[k]);
+      if (s.id[j] > s.id[i] && s.x_ref[j] == s.x_ref[i] && s.y_ref[j] == s.y_ref[i]) {
+        m << "; particles " << s.id[i] << " and " << s.id[j] << " had coincident centres";
+        throw SimulationError(m.str());
+      }
+    }
+  m << ". Likely cause: the time step is too large for the stiffness (run `dempack check`), or the initial state is invalid";
+  throw SimulationError(m.str());
+}
+
+double Simulation::max_relative_overlap() const {
+  const ParticleStore& s = store_;
+  double worst = 0.0;
+  for (std::size_t i = 0; i < s.n; ++i)
+    for (auto k = static_cast<std::size_t>(list_.start[i]); k < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++k) {
+      const auto j = static_cast<std::size_t>(list_.j[k]);
+      const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
+      const double xi = s.r[i] + s.r[j] - std::sqrt(dx * dx + dy * dy);
+      worst = std::max(worst, xi / std::min(s.r[i], s.r[j]));
+    }
+  return worst;
+}
+
+void Simulation::check_overlaps() {
+  // Bound: an overlap deeper than the smaller radius puts the small disk's centre inside
+  // the large one; the linear contact law is meaningless there and the pair may pass
+  // through. Also catches coincident centres before they produce a NaN normal.
+  const ParticleStore& s = store_;
+  for (std::size_t i = 0; i < s.n; ++i)
+    for (auto k = static_cast<std::size_t>(list_.start[i]); k < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++k) {
+      const auto j = static_cast<std::size_t>(list_.j[k]);
+      if (s.id[j] < s.id[i]) continue;
+      const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
+      const double d = std::sqrt(dx * dx + dy * dy);
+      const double rmin = std::min(s.r[i], s.r[j]);
+      const double xi = s.r[i] + s.r[j] - d;
+      if (d == 0.0 || xi > rmin) {
+        std::ostringstream m;
+        m << "step " << steps_ << " (t = " << time() << " s): particles " << s.id[i] << " and " << s.id[j];
+        if (d == 0.0) m << " have coincident centres (the contact normal is undefined)";
+        else m << " overlap by " << xi << " m, " << 100.0 * xi / rmin
+               << "% of the smaller radius (bound: 100%, the smaller centre would be inside the larger disk)";
+        m << ". Likely cause: " << (steps_ == 0 ? "an invalid initial state (explicit particles overlap too deeply)"
+                                                 : "contacts too soft for the impact speeds (kn, mass scale) or dt too large; run `dempack check`");
+        throw SimulationError(m.str());
+      }
+    }
+}
+
+std::pair<double, double> Simulation::kinetic_energy() const {
+  const ParticleStore& s = store_;
+  double et = 0.0, er = 0.0;
+  for (std::size_t k = 0; k < s.n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
+    et += 0.5 * s.m[i] * (s.vx[i] * s.vx[i] + s.vy[i] * s.vy[i]);
+    er += 0.25 * s.m[i] * s.r[i] * s.r[i] * s.omega[i] * s.omega[i];
+  }
+  return {et, er};
+}
+
+std::vector<Simulation::HistoryEntry> Simulation::pair_history() const {
+  const ParticleStore& s = store_;
+  std::vector<HistoryEntry> out;
+  for (std::size_t k = 0; k < s.n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
+    for (auto e = static_cast<std::size_t>(list_.start[i]); e < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++e)
+      if (list_.delta[e] != 0.0) out.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.j[e])], list_.delta[e]});
+  }
+  return out;  // ascending (a, b): ids in order, partners sorted by id within a particle
+}
+
+std::uint64_t Simulation::state_hash() const {
+  const ParticleStore& s = store_;
+  Fnv f;
+  f.add(static_cast<std::uint64_t>(s.n));
+  for (std::size_t k = 0; k < s.n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
+    f.add(s.x[i]);
+    f.add(s.y[i]);
+    f.add(s.vx[i]);
+    f.add(s.vy[i]);
+    f.add(s.theta[i]);
+    f.add(s.omega[i]);
+    for (const auto& w : s.wall_delta) f.add(w[i]);
+  }
+  for (const auto& h : pair_history()) {
+    f.add(h.a);
+    f.add(h.b);
+    f.add(h.delta);
+  }
+  return f.h;
+}
+
+Simulation::IdOrdered Simulation::id_ordered() const {
+  const ParticleStore& s = store_;
+  IdOrdered o;
+  for (auto* v : {&o.x, &o.y, &o.vx, &o.vy, &o.theta, &o.omega, &o.r, &o.m}) v->resize(s.n);
+  o.id.resize(s.n);
+  for (std::size_t k = 0; k < s.n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
+    o.x[k] = s.x[i];
+    o.y[k] = s.y[i];
+    o.vx[k] = s.vx[i];
+    o.vy[k] = s.vy[i];
+    o.theta[k] = s.theta[i];
+    o.omega[k] = s.omega[i];
+    o.r[k] = s.r[i];
+    o.m[k] = s.m[i];
+    o.id[k] = static_cast<std::int64_t>(k);
+  }
+  return o;
+}
+
+}  // namespace dempack

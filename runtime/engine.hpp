@@ -1,0 +1,136 @@
+// The simulation: state, neighbour lists, the selected kernels, and the step loop.
+//
+// One step (SPEC 6): rebuild the neighbour list if some particle moved more than
+// skin/2 since the last build (re-sorting the storage into Morton order every
+// `sort_every` builds); evaluate pair forces (one specialized kernel); then walls,
+// gravity, background friction and the leapfrog update in one fused pass. All loops
+// run under a TBB arena of the requested width. Every particle's force is summed by
+// the particle itself in a fixed partner order and every reduction has a fixed order,
+// so the state after any number of steps is bit-identical for every thread count in
+// both modes; deterministic mode additionally sums pairs sequentially in partner-id
+// order, which makes the result independent of skin, sort interval and SIMD width too.
+#pragma once
+
+#include <array>
+#include <chrono>
+#include <cstdint>
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include <tbb/task_arena.h>
+
+#include "kernels/integrate.hpp"
+#include "kernels/pair_kernel.hpp"
+#include "runtime/neighbor.hpp"
+#include "runtime/scene.hpp"
+#include "runtime/store.hpp"
+
+namespace dempack {
+
+// A run stopped by the engine's guard (non-finite state, coincident centres, overlap
+// beyond the bound). The message names the particles (by id), the step and the likely cause.
+class SimulationError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+struct EngineOptions {
+  int threads = 0;             // 0 = all cores
+  bool deterministic = false;  // canonical summation (see above)
+};
+
+// The effects actually simulated: a scene switch that is on *and* a non-zero parameter.
+struct ResolvedEffects {
+  bool gravity = false, friction = false, rotation = false, attraction = false, background = false;
+  kernels::Damping damping = kernels::Damping::None;
+  std::array<bool, 4> walls{};
+  std::string describe() const;
+};
+ResolvedEffects resolve_effects(const SceneConfig& sc);
+kernels::LawParams law_params(const SceneConfig& sc);
+
+struct PhaseTimes {  // seconds spent per phase
+  double pair = 0, neighbor = 0, sort = 0, integrate = 0;
+};
+
+class Simulation {
+ public:
+  // Places particles per SPEC 8 (or takes the scene's explicit list).
+  Simulation(const SceneConfig& scene, const EngineOptions& opt);
+  // Starts from the given particles.
+  Simulation(const SceneConfig& scene, const std::vector<ParticleInit>& init, const EngineOptions& opt);
+  ~Simulation();
+  Simulation(const Simulation&) = delete;
+  Simulation& operator=(const Simulation&) = delete;
+
+  void step();
+  void run_steps(std::int64_t count);
+
+  std::int64_t steps() const { return steps_; }
+  double time() const { return static_cast<double>(steps_) * scene_.dt; }
+  const SceneConfig& scene() const { return scene_; }
+  const ParticleStore& store() const { return store_; }
+  const NeighborList& neighbors() const { return list_; }
+  const ResolvedEffects& effects() const { return effects_; }
+  const kernels::PairKernelKey& pair_key() const { return pair_key_; }
+  const PhaseTimes& phase_times() const { return times_; }
+  double skin() const { return policy_.skin; }
+  int threads() const { return threads_; }
+  bool deterministic() const { return opt_.deterministic; }
+  long long placement_attempts() const { return placement_attempts_; }
+  std::size_t list_builds() const { return list_.builds; }
+
+  // Kinetic energy (translational, rotational), summed in id order.
+  std::pair<double, double> kinetic_energy() const;
+  // Largest pair overlap relative to the smaller radius, over listed pairs.
+  double max_relative_overlap() const;
+  // FNV-1a 64 of the raw state in id order: x, y, vx, vy, theta, omega, the four wall
+  // elongations, then every non-zero pair elongation as (partner id, delta), ascending.
+  std::uint64_t state_hash() const;
+
+  // Copies of the per-particle arrays in id order (for output and analysis).
+  struct IdOrdered {
+    std::vector<double> x, y, vx, vy, theta, omega, r, m;
+    std::vector<std::int64_t> id;
+  };
+  IdOrdered id_ordered() const;
+
+  // Pair history in id terms (tests): (id_a, id_b, delta) for every non-zero entry.
+  struct HistoryEntry {
+    std::int64_t a, b;
+    double delta;
+  };
+  std::vector<HistoryEntry> pair_history() const;
+
+  // Forces a list rebuild before the next step (optionally with a Morton re-sort).
+  void request_rebuild(bool resort);
+
+ private:
+  void init_state(const std::vector<ParticleInit>& init);
+  void rebuild();
+  [[noreturn]] void fail_non_finite();
+  void check_overlaps();
+
+  SceneConfig scene_;
+  EngineOptions opt_;
+  int threads_ = 1;
+  std::unique_ptr<tbb::task_arena> arena_;
+  ParticleStore store_;
+  NeighborList list_;
+  ListPolicy policy_;
+  ResolvedEffects effects_;
+  kernels::PairKernelKey pair_key_;
+  kernels::PairKernelFn pair_fn_ = nullptr;
+  kernels::FinishFn finish_fn_ = nullptr;
+  kernels::StepParams step_params_;
+  std::int64_t steps_ = 0;
+  bool need_rebuild_ = true;
+  bool force_resort_ = true;
+  std::size_t builds_since_sort_ = 0;
+  long long placement_attempts_ = 0;
+  PhaseTimes times_;
+};
+
+}  // namespace dempack

@@ -1,0 +1,43 @@
+// Particle storage: structure of arrays with stable ids.
+//
+// Index i is a storage slot; `id[i]` is the particle's permanent identity. Storage is
+// periodically permuted (Morton order of the neighbour grid's cells, ties broken by id)
+// so that neighbours sit close in memory; everything that must survive a permutation is
+// either a per-particle array here (permuted together) or keyed by ids (pair history,
+// see NeighborList). `slot_of_id` is the inverse permutation, used to visit particles in
+// id order (state hash, output, canonical reductions).
+//
+// Each array has n + 1 entries: slot n is a "ghost" far outside the box with zero
+// radius, which padded neighbour-list lanes point at; it never interacts.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <vector>
+
+#include <xsimd/xsimd.hpp>
+
+namespace dempack {
+
+template <class T>
+using avec = std::vector<T, xsimd::aligned_allocator<T, 64>>;
+
+enum WallIndex : int { kWallLeft = 0, kWallRight = 1, kWallBottom = 2, kWallTop = 3 };
+
+struct ParticleStore {
+  std::size_t n = 0;
+  avec<double> x, y, vx, vy, theta, omega;  // state (v, omega: leapfrog half-step values)
+  avec<double> fx, fy, tq;                  // pair forces and torque of the current step
+  avec<double> r, m, inv_m, inv_I;          // per-particle constants
+  avec<double> x_ref, y_ref;                // positions at the last neighbour-list build
+  std::array<avec<double>, 4> wall_delta;   // tangential elongation per wall
+  std::vector<std::int64_t> id;
+  std::vector<std::int32_t> slot_of_id;
+
+  void resize(std::size_t count);
+  void set_ghost();  // (re)writes slot n
+  // Applies `order` (new slot k takes old slot order[k]) to every per-particle array.
+  void permute(const std::vector<std::int32_t>& order);
+};
+
+}  // namespace dempack
