@@ -83,5 +83,11 @@ if(DEMPACK_BUILD_BENCH)
     add_executable(dempack_bench ${DEMPACK_BENCH_SOURCES})
     target_link_libraries(dempack_bench PRIVATE dempack_core benchmark::benchmark)
     target_compile_definitions(dempack_bench PRIVATE DEMPACK_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+    if(DEMPACK_BUILD_TESTS)
+      # Smoke test only (small N, minimal time): benchmarks must run, speed is not asserted.
+      add_test(NAME bench_smoke COMMAND dempack_bench --benchmark_min_time=0.01)
+      set_tests_properties(bench_smoke PROPERTIES TIMEOUT 300
+                           ENVIRONMENT "DEMPACK_BENCH_N=300;DEMPACK_BENCH_WARM_MS=1")
+    endif()
   endif()
 endif()

@@ -266,6 +266,7 @@ RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
   }
   j["particles_outside_box"] = outside;
   j["max_relative_overlap"] = sim.max_relative_overlap();
+  j["peak_relative_overlap"] = std::max(sim.peak_relative_overlap(), sim.max_relative_overlap());
   j["effects"] = sim.effects().describe();
   j["neighbor"] = {{"skin_m", sim.skin()}, {"list_builds", sim.list_builds()}, {"entries", sim.neighbors().entries()}};
   j["phase_times_s"] = {{"pair", pt.pair}, {"neighbor", pt.neighbor}, {"sort", pt.sort}, {"integrate", pt.integrate},

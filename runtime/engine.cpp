@@ -261,29 +261,43 @@ double Simulation::max_relative_overlap() const {
 }
 
 void Simulation::check_overlaps() {
-  // Bound: an overlap deeper than the smaller radius puts the small disk's centre inside
-  // the large one; the linear contact law is meaningless there and the pair may pass
-  // through. Also catches coincident centres before they produce a NaN normal.
+  // Bound: in the initial state an overlap deeper than the smaller radius (the smaller
+  // centre inside the larger disk) is refused as invalid input (VALIDATION 10). During
+  // the run, impacts legitimately go deep (SPEC 7), so the bound is the scene's
+  // run.max_overlap_fraction (default 1.5), still well before two centres can pass each
+  // other. Coincident centres are always refused: the contact normal is undefined.
   const ParticleStore& s = store_;
+  const double bound = steps_ == 0 ? 1.0 : scene_.max_overlap_fraction;
+  double worst = 0.0;
+  std::size_t wi = 0, wj = 0;
   for (std::size_t i = 0; i < s.n; ++i)
     for (auto k = static_cast<std::size_t>(list_.start[i]); k < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++k) {
       const auto j = static_cast<std::size_t>(list_.j[k]);
       if (s.id[j] < s.id[i]) continue;
       const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
       const double d = std::sqrt(dx * dx + dy * dy);
-      const double rmin = std::min(s.r[i], s.r[j]);
-      const double xi = s.r[i] + s.r[j] - d;
-      if (d == 0.0 || xi > rmin) {
-        std::ostringstream m;
-        m << "step " << steps_ << " (t = " << time() << " s): particles " << s.id[i] << " and " << s.id[j];
-        if (d == 0.0) m << " have coincident centres (the contact normal is undefined)";
-        else m << " overlap by " << xi << " m, " << 100.0 * xi / rmin
-               << "% of the smaller radius (bound: 100%, the smaller centre would be inside the larger disk)";
-        m << ". Likely cause: " << (steps_ == 0 ? "an invalid initial state (explicit particles overlap too deeply)"
-                                                 : "contacts too soft for the impact speeds (kn, mass scale) or dt too large; run `dempack check`");
-        throw SimulationError(m.str());
+      const double ratio = d == 0.0 ? 2.0 : (s.r[i] + s.r[j] - d) / std::min(s.r[i], s.r[j]);
+      if (ratio > worst || (d == 0.0 && ratio >= worst)) {
+        worst = ratio;
+        wi = i;
+        wj = j;
       }
     }
+  peak_overlap_ = std::max(peak_overlap_, worst);
+  if (worst <= bound && worst < 2.0) return;
+  const double dx = s.x[wj] - s.x[wi], dy = s.y[wj] - s.y[wi];
+  const double d = std::sqrt(dx * dx + dy * dy);
+  std::ostringstream m;
+  m << "step " << steps_ << " (t = " << time() << " s): particles " << s.id[wi] << " and " << s.id[wj];
+  if (d == 0.0) {
+    m << " have coincident centres (the contact normal is undefined)";
+  } else {
+    m << " overlap by " << (s.r[wi] + s.r[wj] - d) << " m, " << 100.0 * worst << "% of the smaller radius (bound: "
+      << 100.0 * bound << "%, " << (steps_ == 0 ? "initial states" : "run.max_overlap_fraction") << ")";
+  }
+  m << ". Likely cause: " << (steps_ == 0 ? "an invalid initial state (explicit particles overlap too deeply)"
+                                           : "contacts too soft for the impact speeds (kn, mass scale) or dt too large; run `dempack check`");
+  throw SimulationError(m.str());
 }
 
 std::pair<double, double> Simulation::kinetic_energy() const {

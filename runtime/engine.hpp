@@ -84,8 +84,10 @@ class Simulation {
 
   // Kinetic energy (translational, rotational), summed in id order.
   std::pair<double, double> kinetic_energy() const;
-  // Largest pair overlap relative to the smaller radius, over listed pairs.
+  // Largest pair overlap relative to the smaller radius, over listed pairs, now.
   double max_relative_overlap() const;
+  // Largest value of the same seen at any neighbour-list build so far.
+  double peak_relative_overlap() const { return peak_overlap_; }
   // FNV-1a 64 of the raw state in id order: x, y, vx, vy, theta, omega, the four wall
   // elongations, then every non-zero pair elongation as (partner id, delta), ascending.
   std::uint64_t state_hash() const;
@@ -130,6 +132,7 @@ class Simulation {
   bool force_resort_ = true;
   std::size_t builds_since_sort_ = 0;
   long long placement_attempts_ = 0;
+  double peak_overlap_ = 0.0;
   PhaseTimes times_;
 };
 

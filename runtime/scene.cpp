@@ -60,6 +60,19 @@ std::string fmt4(double x) {
   return buf;
 }
 
+// Lengths and areas for people: "300 um", "1.257e+05 um^2".
+std::string um(double x) {
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.6g um", x * 1e6);
+  return buf;
+}
+
+std::string um2(double a) {
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.6g um^2", a * 1e12);
+  return buf;
+}
+
 std::string_view trim(std::string_view s) {
   const auto space = [](char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n'; };
   while (!s.empty() && space(s.front())) s.remove_prefix(1);
@@ -93,13 +106,28 @@ std::size_t edit_distance(std::string_view a, std::string_view b) {
   return d[n][m];
 }
 
+// True if `shorter` is an abbreviation of `longer`: same first letter, then a subsequence.
+bool abbreviates(std::string_view shorter, std::string_view longer) {
+  if (shorter.empty() || longer.empty() || shorter.size() > longer.size() || shorter[0] != longer[0])
+    return false;
+  std::size_t i = 0;
+  for (const char c : longer)
+    if (i < shorter.size() && c == shorter[i]) ++i;
+  return i == shorter.size();
+}
+
+// The candidate closest to `word`: abbreviations either way ("kappa_n" ~ "kn",
+// "cont" ~ "count") first, then by edit distance; ties go to the earlier candidate.
 template <class Range>
 std::string nearest(std::string_view word, const Range& candidates) {
+  const std::string w = lower(word);
   std::string best;
-  std::size_t best_d = std::numeric_limits<std::size_t>::max();
+  std::pair<bool, std::size_t> best_score{true, std::numeric_limits<std::size_t>::max()};
   for (std::string_view c : candidates) {
-    const std::size_t dist = edit_distance(lower(word), lower(c));
-    if (dist < best_d) best_d = dist, best = std::string(c);
+    const std::string lc = lower(c);
+    const std::pair<bool, std::size_t> score{!(abbreviates(lc, w) || abbreviates(w, lc)),
+                                             edit_distance(w, lc)};
+    if (score < best_score) best_score = score, best = std::string(c);
   }
   return best;
 }
@@ -117,11 +145,15 @@ bool parse_double(std::string_view s, double& out) {
 
 bool has_location(const Value& v) { return v.location().file_name() != "unknown file"; }
 
-std::string where(const Value& v, const std::string& fallback) {
-  if (!has_location(v)) return fallback;
+// "file:line" of a value; `origin` is the scene being loaded (named too when the value
+// comes from a file it includes).
+std::string where(const Value& v, const std::string& origin) {
+  if (!has_location(v)) return origin;
   const auto loc = v.location();
   if (loc.file_name().starts_with(kOverrideOrigin)) return loc.file_name();
-  return loc.file_name() + ":" + std::to_string(loc.line());
+  std::string at = loc.file_name() + ":" + std::to_string(loc.line());
+  if (loc.file_name() != origin) at += " (included by " + origin + ")";
+  return at;
 }
 
 // The value as written in the file (for scalars), else a rendering of it.
@@ -220,6 +252,7 @@ constexpr Spec kSchema[] = {
     {"run.settle_fraction", Kind::Number},
     {"run.settle_max_time", Kind::Quantity, u::Time},
     {"run.settle_check_interval", Kind::Quantity, u::Time},
+    {"run.max_overlap_fraction", Kind::Number},
     {"output", Kind::Table},
     {"output.trajectory_interval", Kind::Quantity, u::Time},
     {"output.observables_interval", Kind::Quantity, u::Time},
@@ -580,7 +613,9 @@ class SceneReader {
   }
 
   void require(bool ok, std::string_view key, double value, const std::string& rule) const {
-    if (!ok) fail_key(key, fmt(value), rule);
+    if (ok) return;
+    const Spec& s = spec(key);
+    fail_key(key, fmt(value) + (s.kind == Kind::Quantity ? " " + u::si_unit(s.dim) : ""), rule);
   }
 
   double to_quantity(const Value& v, const std::string& key, u::Dim dim) const {
@@ -758,9 +793,9 @@ void SceneReader::read_particles(SceneConfig& cfg) const {
       const bool inside = p.x - p.r >= 0 && p.x + p.r <= cfg.width && p.y - p.r >= 0 &&
                           p.y + p.r <= cfg.height;
       if (!inside)
-        throw SceneError(label + ": disk at (" + fmt(p.x) + ", " + fmt(p.y) + ") m with r = " +
-                         fmt(p.r) + " m is not fully inside the " + fmt(cfg.width) + " m x " +
-                         fmt(cfg.height) + " m box (needs r <= x <= W - r, r <= y <= H - r)");
+        throw SceneError(label + ": disk at (x, y) = (" + um(p.x) + ", " + um(p.y) + ") with r = " +
+                         um(p.r) + " is not fully inside the " + um(cfg.width) + " x " +
+                         um(cfg.height) + " box (needs r <= x <= W - r and r <= y <= H - r)");
       cfg.radius_min = std::min(cfg.radius_min, p.r);
       cfg.radius_max = std::max(cfg.radius_max, p.r);
       cfg.explicit_particles.push_back(p);
@@ -788,7 +823,7 @@ void SceneReader::read_particles(SceneConfig& cfg) const {
     require(*rmin > 0, "particles.radius_min", *rmin, "must be > 0");
     require(*rmax > 0, "particles.radius_max", *rmax, "must be > 0");
     require(*rmin <= *rmax, "particles.radius_min", *rmin,
-            "must be <= particles.radius_max = " + fmt(*rmax) + " m");
+            "must be <= particles.radius_max = " + um(*rmax));
     cfg.radius_min = *rmin;
     cfg.radius_max = *rmax;
   }
@@ -799,17 +834,28 @@ void SceneReader::check_capacity(const SceneConfig& cfg) const {
   const std::string_view rkey = find("particles.radius") ? "particles.radius" : "particles.radius_max";
   const double diameter = 2 * cfg.radius_max;
   if (diameter > cfg.width || diameter > cfg.height)
-    fail_key(rkey, fmt(cfg.radius_max),
-             "a disk of diameter " + fmt(diameter) + " m does not fit in the " + fmt(cfg.width) +
-                 " m x " + fmt(cfg.height) + " m box");
+    fail_key(rkey, fmt(cfg.radius_max) + " m",
+             "a disk of diameter " + um(diameter) + " does not fit in the " + um(cfg.width) + " x " +
+                 um(cfg.height) + " box");
   const double disks = cfg.count * kPi * cfg.radius_min * cfg.radius_min;
   const double room = kHexagonalLimit * cfg.width * cfg.height;
   if (disks > room)
     fail_key("particles.count", std::to_string(cfg.count),
              "the box is too small: " + std::to_string(cfg.count) + " disks of radius >= " +
-                 fmt(cfg.radius_min) + " m cover at least " + fmt4(disks) +
-                 " m^2, more than the hexagonal packing limit 0.9069 x W x H = " + fmt4(room) +
-                 " m^2 of the " + fmt(cfg.width) + " m x " + fmt(cfg.height) + " m box");
+                 um(cfg.radius_min) + " cover at least " + um2(disks) +
+                 ", more than the hexagonal packing limit 0.9069 x W x H = " + um2(room) +
+                 " of the " + um(cfg.width) + " x " + um(cfg.height) + " box");
+}
+
+// When contacts are overdamped because the particles are absurdly light, the deeper
+// problem is the mass scale: say so (this is how the paper's literal density fails).
+std::string light_particles_note(const SceneConfig& cfg, double m_eff) {
+  const double omega_dt = std::sqrt(cfg.kn / m_eff) * cfg.dt;
+  if (!(omega_dt > 1)) return "";
+  return ". The particles are also far too light for run.dt: sqrt(k_n/m_eff) dt = " + fmt4(omega_dt) +
+         " where SPEC 6 requires <= 1 (dt would have to be <= " + fmt4(cfg.dt / omega_dt) +
+         " s). This is the literal SI reading of the paper's density (rho = 100/pi kg/m^2 gives m(2 um) = " +
+         fmt4(cfg.mass_of(2e-6)) + " kg); SPEC 7 reads the mass scale as m = 4 (R/1 um)^2 kg instead";
 }
 
 SceneConfig SceneReader::read(const std::string& default_name, const std::string& source_path) {
@@ -877,6 +923,9 @@ SceneConfig SceneReader::read(const std::string& default_name, const std::string
   set(cfg.settle_fraction, number("run.settle_fraction"));
   set(cfg.settle_max_time, quantity("run.settle_max_time"));
   set(cfg.settle_check_interval, quantity("run.settle_check_interval"));
+  set(cfg.max_overlap_fraction, number("run.max_overlap_fraction"));
+  require(cfg.max_overlap_fraction >= 1 && cfg.max_overlap_fraction < 2, "run.max_overlap_fraction",
+          cfg.max_overlap_fraction, "must be in [1, 2) (overlap relative to the smaller radius)");
   require(cfg.dt > 0, "run.dt", cfg.dt, "must be > 0");
   require(cfg.duration > 0, "run.duration", cfg.duration, "must be > 0");
   require(cfg.settle_fraction > 0 && cfg.settle_fraction < 1, "run.settle_fraction",
@@ -915,11 +964,11 @@ SceneConfig SceneReader::read(const std::string& default_name, const std::string
     const double critical = 2 * std::sqrt(m_eff * cfg.kn);
     const double zeta = cfg.gamma_n / critical;
     if (!(zeta < 1))
-      fail_key("contact.gamma_n", fmt(cfg.gamma_n),
+      fail_key("contact.gamma_n", fmt(cfg.gamma_n) + " kg/s",
                "overdamped contacts: damping ratio zeta = gamma_n / (2 sqrt(m_eff k_n)) = " +
                    fmt4(zeta) + " for the lightest pair (m_eff = m(R_min)/2 = " + fmt4(m_eff) +
                    " kg, k_n = " + fmt4(cfg.kn) + " N/m); zeta must be < 1, i.e. gamma_n < " +
-                   fmt4(critical) + " kg/s");
+                   fmt4(critical) + " kg/s" + light_particles_note(cfg, m_eff));
   }
   return cfg;
 }

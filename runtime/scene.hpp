@@ -87,6 +87,10 @@ struct SceneConfig {
   double settle_fraction = 0.01;  // stop when E_k < fraction * peak, after the peak
   double settle_max_time = 200e-3;  // s, time cap of the settled rule
   double settle_check_interval = 1e-4;  // s, how often E_k is checked
+  // Guard: a pair overlap beyond this fraction of the smaller radius stops the run
+  // (checked at every neighbour-list build). 1.5 leaves room for the deep impact overlaps
+  // of the paper scenes (SPEC 7) while stopping well before two centres can pass.
+  double max_overlap_fraction = 1.5;
 
   // [output]
   double trajectory_interval = 1e-3;   // s between trajectory frames; 0 = first and last only

@@ -48,21 +48,22 @@ struct Named {
   Dim dim;
   std::string_view name;
   std::string_view example;
+  std::string_view si;
 };
 
 constexpr std::array<Named, 12> kNamed{{
-    {Dimensionless, "dimensionless number or angle", "rad"},
-    {Length, "length", "um"},
-    {Mass, "mass", "kg"},
-    {Time, "time", "ms"},
-    {Velocity, "velocity", "m/s"},
-    {Acceleration, "acceleration", "m/s^2"},
-    {AngularVelocity, "angular velocity", "rad/s"},
-    {Force, "force", "N"},
-    {Energy, "energy", "uJ"},
-    {Stiffness, "stiffness", "N/m"},
-    {Damping, "damping coefficient", "kg/s"},
-    {ArealDensity, "areal density", "kg/m^2"},
+    {Dimensionless, "dimensionless number or angle", "rad", ""},
+    {Length, "length", "um", "m"},
+    {Mass, "mass", "kg", "kg"},
+    {Time, "time", "ms", "s"},
+    {Velocity, "velocity", "m/s", "m/s"},
+    {Acceleration, "acceleration", "m/s^2", "m/s^2"},
+    {AngularVelocity, "angular velocity", "rad/s", "1/s"},
+    {Force, "force", "N", "N"},
+    {Energy, "energy", "uJ", "J"},
+    {Stiffness, "stiffness", "N/m", "N/m"},
+    {Damping, "damping coefficient", "kg/s", "kg/s"},
+    {ArealDensity, "areal density", "kg/m^2", "kg/m^2"},
 }};
 
 const Named* find_named(Dim d) {
@@ -222,12 +223,20 @@ std::string dim_name(Dim d) {
     if (e == 0) return;
     if (!out.empty()) out += ' ';
     out += sym;
-    if (e != 1) out += "^" + std::to_string(e);
+    if (e != 1) {
+      out += '^';
+      out += std::to_string(e);
+    }
   };
   term("m", d.L);
   term("kg", d.M);
   term("s", d.T);
   return out;
+}
+
+std::string si_unit(Dim d) {
+  if (const auto* n = find_named(d)) return std::string(n->si);
+  return dim_name(d);
 }
 
 std::string describe(Dim d) {

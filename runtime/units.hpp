@@ -51,6 +51,8 @@ double parse_quantity(const std::string& text, Dim expected, const std::string& 
 
 // "a stiffness such as N/m", "a length such as um", ... (for messages).
 std::string describe(Dim d);
+// The SI unit of a dimension: "m", "N/m", "kg/s", "kg/m^2", else "m^a kg^b s^c".
+std::string si_unit(Dim d);
 // "length", "stiffness", or "m^-1 kg s^-2" for dimensions without a name.
 std::string dim_name(Dim d);
 

@@ -1,0 +1,145 @@
+// Google Benchmark suite: whole steps and each kernel in isolation on the paper's scenes.
+//
+// Each scene is prepared once: particles placed per SPEC 8 and stepped until the bed
+// has reached the floor (DEMPACK_BENCH_WARM_MS, default 6 ms), so contact and
+// neighbour counts are those of the paper's runs. Counters report particle-steps (or
+// pairs) per second. Environment: DEMPACK_BENCH_N overrides N (CI runs a small smoke
+// version), DEMPACK_BENCH_THREADS the thread count (default 1).
+#include <benchmark/benchmark.h>
+
+#include <cstdlib>
+#include <map>
+#include <memory>
+#include <string>
+
+#include "kernels/integrate.hpp"
+#include "kernels/pair_kernel.hpp"
+#include "runtime/engine.hpp"
+#include "runtime/scene.hpp"
+
+using namespace dempack;
+
+namespace {
+
+double env_or(const char* name, double fallback) {
+  const char* v = std::getenv(name);
+  return v ? std::atof(v) : fallback;
+}
+
+struct Prepared {
+  SceneConfig scene;
+  std::unique_ptr<Simulation> sim;
+};
+
+const char* kScenes[] = {"paper-mono-soft", "paper-mono-soft-eps10", "paper-poly-soft", "paper-poly-soft-eps10",
+                         "paper-mono-hard", "paper-poly-hard"};
+
+Prepared& prepared(int index) {
+  static std::map<int, Prepared> cache;
+  auto it = cache.find(index);
+  if (it != cache.end()) return it->second;
+  Prepared p;
+  std::vector<std::string> sets;
+  const double n = env_or("DEMPACK_BENCH_N", 0);
+  if (n > 0) {
+    // Same fill as the paper's box: scale the box with N at the paper's aspect.
+    const double f = std::sqrt(n / 5000.0);
+    sets.push_back("particles.count=" + std::to_string(static_cast<int>(n)));
+    sets.push_back("box.width=\"" + std::to_string(300.0 * f) + " um\"");
+    sets.push_back("box.height=\"" + std::to_string(500.0 * f) + " um\"");
+  }
+  p.scene = load_scene(std::string(DEMPACK_SOURCE_DIR) + "/scenes/" + kScenes[index] + ".toml", sets);
+  EngineOptions opt;
+  opt.threads = static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1));
+  p.sim = std::make_unique<Simulation>(p.scene, opt);
+  p.sim->run_steps(static_cast<std::int64_t>(env_or("DEMPACK_BENCH_WARM_MS", 6.0) * 1e-3 / p.scene.dt));
+  return cache.emplace(index, std::move(p)).first->second;
+}
+
+void name_args(benchmark::internal::Benchmark* b) {
+  for (int i = 0; i < static_cast<int>(std::size(kScenes)); ++i) b->Arg(i);
+}
+
+void BM_Step(benchmark::State& st) {
+  Prepared& p = prepared(static_cast<int>(st.range(0)));
+  st.SetLabel(kScenes[st.range(0)]);
+  for (auto _ : st) p.sim->step();
+  st.counters["particle_steps_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(p.sim->store().n), benchmark::Counter::kIsRate);
+}
+
+void BM_PairKernel(benchmark::State& st) {
+  Prepared& p = prepared(static_cast<int>(st.range(0)));
+  st.SetLabel(kScenes[st.range(0)]);
+  ParticleStore s = p.sim->store();
+  NeighborList l = p.sim->neighbors();
+  const auto fn = kernels::select_pair_kernel(p.sim->pair_key());
+  const auto law = law_params(p.scene);
+  for (auto _ : st) {
+    fn(s, l, law, 0, s.n);
+    benchmark::DoNotOptimize(s.fx.data());
+  }
+  st.counters["particle_steps_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
+  st.counters["pairs_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(l.entries()), benchmark::Counter::kIsRate);
+}
+
+void BM_NeighborBuild(benchmark::State& st) {
+  Prepared& p = prepared(static_cast<int>(st.range(0)));
+  st.SetLabel(kScenes[st.range(0)]);
+  ParticleStore s = p.sim->store();
+  NeighborList l = p.sim->neighbors();
+  ListPolicy pol;
+  pol.attraction = p.sim->effects().attraction;
+  pol.cutoff_factor = p.scene.cutoff_factor;
+  pol.skin = p.sim->skin();
+  pol.width = p.scene.width;
+  pol.height = p.scene.height;
+  pol.r_max = p.scene.radius_max;
+  for (auto _ : st) rebuild_neighbors(s, l, pol, false);
+  st.counters["particles_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
+}
+
+void BM_MortonSort(benchmark::State& st) {
+  Prepared& p = prepared(static_cast<int>(st.range(0)));
+  st.SetLabel(kScenes[st.range(0)]);
+  ParticleStore s = p.sim->store();
+  ListPolicy pol;
+  pol.attraction = p.sim->effects().attraction;
+  pol.skin = p.sim->skin();
+  pol.width = p.scene.width;
+  pol.height = p.scene.height;
+  pol.r_max = p.scene.radius_max;
+  for (auto _ : st) s.permute(morton_order(s, pol));
+  st.counters["particles_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
+}
+
+void BM_Integrate(benchmark::State& st) {
+  Prepared& p = prepared(static_cast<int>(st.range(0)));
+  st.SetLabel(kScenes[st.range(0)]);
+  ParticleStore s = p.sim->store();
+  const auto& e = p.sim->effects();
+  const auto fn = kernels::select_finish_kernel({e.damping, e.friction, e.rotation, e.gravity, e.background});
+  kernels::StepParams sp;
+  sp.law = law_params(p.scene);
+  sp.width = p.scene.width;
+  sp.height = p.scene.height;
+  sp.g = p.scene.gravity;
+  sp.gamma_b = p.scene.gamma_b;
+  sp.dt_kick = sp.dt_drift = 0.0;  // forces are applied but nothing moves: repeatable
+  for (auto _ : st) benchmark::DoNotOptimize(fn(s, sp, 0, s.n));
+  st.counters["particle_steps_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
+}
+
+}  // namespace
+
+BENCHMARK(BM_Step)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_PairKernel)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_NeighborBuild)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_MortonSort)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_Integrate)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK_MAIN();

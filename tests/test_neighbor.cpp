@@ -1,0 +1,536 @@
+// Tests of the neighbour search (runtime/neighbor.hpp) and of how the engine uses it:
+// the Verlet list against an independent brute force on a dense polydisperse packing
+// (attraction on and off, with and without a skin), validity of a list while particles
+// have moved less than skin/2, the Morton storage order, and tangential history carried
+// across re-sorts (and, in deterministic mode, independence of sort interval and skin).
+#include "runtime/neighbor.hpp"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <bit>
+#include <cmath>
+#include <cstdint>
+#include <numbers>
+#include <numeric>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "kernels/simd.hpp"
+#include "runtime/engine.hpp"
+#include "runtime/placement.hpp"
+#include "runtime/scene.hpp"
+#include "runtime/store.hpp"
+
+namespace dempack {
+namespace {
+
+constexpr double kUm = 1e-6;
+const std::string kScenes = std::string(DEMPACK_SOURCE_DIR) + "/scenes/";
+
+// The polydisperse paper scene (R 1-7 um, attraction -10 uJ, friction), with 2200 disks
+// in a 300 x 200 um box: random sequential placement reaches a fill of about 0.58 there.
+SceneConfig dense_scene(std::vector<std::string> extra = {}) {
+  std::vector<std::string> o = {"particles.count=2200", "box.height=200 um", "particles.seed=3"};
+  o.insert(o.end(), extra.begin(), extra.end());
+  return load_scene(kScenes + "paper-poly-soft-eps10.toml", o);
+}
+
+// Placement plus random velocities (|v| < v_max) and spins. Under gravity alone the disks
+// would move only nanometres in the few hundred steps a test can afford; the random
+// velocities make them collide at once, forming contacts with tangential history.
+std::vector<ParticleInit> agitated(const SceneConfig& sc, double v_max, std::uint64_t seed) {
+  std::vector<ParticleInit> ps = place_particles(sc).particles;
+  SplitMix64 g(seed);
+  for (auto& p : ps) {
+    const double a = g.uniform(0.0, 2.0 * std::numbers::pi), s = v_max * g.uniform();
+    p.vx = s * std::cos(a);
+    p.vy = s * std::sin(a);
+    p.omega = g.uniform(-1.0, 1.0) * v_max / p.r;
+  }
+  return ps;
+}
+
+// A settled-like state: the dense packing after 300 steps of agitation (hundreds of
+// touching and overlapping pairs). Built once.
+const ParticleStore& dense_store() {
+  static const ParticleStore s = [] {
+    const SceneConfig sc = dense_scene();
+    Simulation sim(sc, agitated(sc, 0.01, 5), EngineOptions{2, false});
+    sim.run_steps(300);
+    return sim.store();
+  }();
+  return s;
+}
+
+double r_max_of(const ParticleStore& s) {
+  return *std::max_element(s.r.begin(), s.r.begin() + static_cast<std::ptrdiff_t>(s.n));
+}
+
+ListPolicy policy_for(const ParticleStore& s, bool attraction, double skin, double w = 300 * kUm,
+                      double h = 200 * kUm) {
+  ListPolicy p;
+  p.attraction = attraction;
+  p.cutoff_factor = 3.0;
+  p.skin = skin;
+  p.width = w;
+  p.height = h;
+  p.r_max = r_max_of(s);
+  return p;
+}
+
+// True list cutoff of a pair, written out from the header's definition.
+double cutoff(const ListPolicy& p, double ri, double rj, double skin) {
+  return (p.attraction ? p.cutoff_factor * (ri + rj) : ri + rj) + skin;
+}
+
+// Independent reference: for each slot, partner slots with d < cutoff + skin, sorted by id.
+std::vector<std::vector<std::int32_t>> reference_neighbors(const ParticleStore& s, const ListPolicy& p, double skin) {
+  std::vector<std::vector<std::int32_t>> out(s.n);
+  for (std::size_t i = 0; i < s.n; ++i)
+    for (std::size_t j = i + 1; j < s.n; ++j) {
+      const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
+      const double c = cutoff(p, s.r[i], s.r[j], skin);
+      if (std::sqrt(dx * dx + dy * dy) < c) {
+        out[i].push_back(static_cast<std::int32_t>(j));
+        out[j].push_back(static_cast<std::int32_t>(i));
+      }
+    }
+  for (auto& v : out)
+    std::sort(v.begin(), v.end(), [&](std::int32_t a, std::int32_t b) {
+      return s.id[static_cast<std::size_t>(a)] < s.id[static_cast<std::size_t>(b)];
+    });
+  return out;
+}
+
+std::vector<std::int32_t> listed_partners(const NeighborList& l, std::size_t i) {
+  const auto b = l.start[i];
+  return {l.j.begin() + b, l.j.begin() + b + l.count[i]};
+}
+
+// Checks the list's layout and that it lists exactly `ref` for every particle.
+void expect_list_equals(const ParticleStore& s, const NeighborList& l,
+                        const std::vector<std::vector<std::int32_t>>& ref, const std::string& what) {
+  ASSERT_EQ(l.start.size(), s.n + 1) << what;
+  ASSERT_EQ(l.count.size(), s.n) << what;
+  ASSERT_EQ(l.j.size(), static_cast<std::size_t>(l.start.back())) << what;
+  ASSERT_EQ(l.delta.size(), l.j.size()) << what;
+  std::size_t missed = 0, extra = 0, reported = 0;
+  for (std::size_t i = 0; i < s.n; ++i) {
+    // Segments start on a SIMD-width boundary and are padded with the ghost slot n.
+    ASSERT_EQ(static_cast<std::size_t>(l.start[i]) % simd::W, 0u) << what << ", slot " << i;
+    ASSERT_GE(l.start[i + 1] - l.start[i], l.count[i]) << what;
+    ASSERT_LT(l.start[i + 1] - l.start[i], l.count[i] + static_cast<std::int32_t>(simd::W)) << what;
+    for (auto k = l.start[i] + l.count[i]; k < l.start[i + 1]; ++k)
+      ASSERT_EQ(l.j[static_cast<std::size_t>(k)], static_cast<std::int32_t>(s.n)) << what << ": padding lane, slot " << i;
+    const auto got = listed_partners(l, i);
+    for (std::size_t k = 1; k < got.size(); ++k)
+      ASSERT_LT(s.id[static_cast<std::size_t>(got[k - 1])], s.id[static_cast<std::size_t>(got[k])])
+          << what << ": partners of id " << s.id[i] << " not in ascending id order";
+    if (got == ref[i]) continue;
+    const std::set<std::int32_t> g(got.begin(), got.end()), r(ref[i].begin(), ref[i].end());
+    for (auto j : r)
+      if (!g.count(j)) {
+        ++missed;
+        if (reported++ < 5) ADD_FAILURE() << what << ": missed pair ids " << s.id[i] << "-" << s.id[static_cast<std::size_t>(j)];
+      }
+    for (auto j : g)
+      if (!r.count(j)) {
+        ++extra;
+        if (reported++ < 5) ADD_FAILURE() << what << ": extra pair ids " << s.id[i] << "-" << s.id[static_cast<std::size_t>(j)];
+      }
+  }
+  EXPECT_EQ(missed, 0u) << what;
+  EXPECT_EQ(extra, 0u) << what;
+}
+
+std::size_t total(const std::vector<std::vector<std::int32_t>>& v) {
+  std::size_t t = 0;
+  for (const auto& a : v) t += a.size();
+  return t;
+}
+
+TEST(Neighbor, DenseStateHasContacts) {
+  // The fixture the other tests use must really be dense: many overlapping pairs.
+  const ParticleStore& s = dense_store();
+  const auto touching = reference_neighbors(s, policy_for(s, false, 0.0), 0.0);
+  EXPECT_GT(total(touching) / 2, 200u) << "pairs in contact";
+}
+
+TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
+  for (const bool attraction : {true, false})
+    for (const double skin : {0.0, 0.5 * kUm, 2.0 * kUm})
+      for (const bool resort : {false, true}) {
+        const std::string what = std::string("attraction ") + (attraction ? "on" : "off") + ", skin " +
+                                 std::to_string(skin / kUm) + " um, resort " + (resort ? "yes" : "no");
+        ParticleStore s = dense_store();
+        const ListPolicy p = policy_for(s, attraction, skin);
+        NeighborList l;
+        rebuild_neighbors(s, l, p, resort);
+        const auto ref = reference_neighbors(s, p, skin);
+        ASSERT_GT(total(ref), 0u);
+        expect_list_equals(s, l, ref, what);
+        // The library's own brute force agrees with ours.
+        EXPECT_EQ(brute_force_neighbors(s, p), ref) << what;
+        // Reference positions are recorded at the build.
+        for (std::size_t i = 0; i < s.n; ++i) {
+          ASSERT_EQ(s.x_ref[i], s.x[i]);
+          ASSERT_EQ(s.y_ref[i], s.y[i]);
+        }
+      }
+}
+
+TEST(Neighbor, AttractionCutoffIsThreeTimesTheRadiusSum) {
+  // With the attraction on, pairs out to 3 (R_i + R_j) are listed; off, only contacts.
+  ParticleStore s = dense_store();
+  NeighborList on, off;
+  rebuild_neighbors(s, on, policy_for(s, true, 0.0), false);
+  rebuild_neighbors(s, off, policy_for(s, false, 0.0), false);
+  std::size_t far_pairs = 0;
+  for (std::size_t i = 0; i < s.n; ++i)
+    for (auto j : listed_partners(on, i)) {
+      const auto js = static_cast<std::size_t>(j);
+      const double d = std::hypot(s.x[js] - s.x[i], s.y[js] - s.y[i]);
+      const double rs = s.r[i] + s.r[js];
+      ASSERT_LT(d, 3.0 * rs);
+      if (d > 2.0 * rs) ++far_pairs;
+    }
+  EXPECT_GT(far_pairs, 1000u);
+  EXPECT_GT(on.entries(), 5 * off.entries());
+  for (std::size_t i = 0; i < s.n; ++i)
+    for (auto j : listed_partners(off, i)) {
+      const auto js = static_cast<std::size_t>(j);
+      ASSERT_LT(std::hypot(s.x[js] - s.x[i], s.y[js] - s.y[i]), s.r[i] + s.r[js]);
+    }
+}
+
+TEST(Neighbor, ParticlesOutsideTheBoxAndTinyBoxes) {
+  // Centres pushed past a wall (SPEC 5 keeps such particles) must still find partners;
+  // a box smaller than one cell gives a single cell.
+  for (const double w : {300 * kUm, 10 * kUm}) {
+    ParticleStore s;
+    s.resize(6);
+    const double xs[6] = {-0.5, 0.5, w / kUm + 0.7, w / kUm - 1.2, 2.0, w / kUm + 3.0};
+    const double ys[6] = {-0.3, 0.4, 5.0, 5.2, -2.0, -2.5};
+    for (std::size_t i = 0; i < 6; ++i) {
+      s.x[i] = xs[i] * kUm;
+      s.y[i] = ys[i] * kUm;
+      s.r[i] = 1.0 * kUm;
+    }
+    for (const bool attraction : {false, true}) {
+      const ListPolicy p = policy_for(s, attraction, 0.3 * kUm, w, 50 * kUm);
+      NeighborList l;
+      rebuild_neighbors(s, l, p, false);
+      const auto ref = reference_neighbors(s, p, 0.3 * kUm);
+      EXPECT_GT(total(ref), 0u);
+      expect_list_equals(s, l, ref, "box width " + std::to_string(w / kUm) + " um");
+    }
+  }
+}
+
+TEST(Neighbor, ListStaysValidWhileMovesAreBelowHalfSkin) {
+  const double skin = 1.0 * kUm;
+  for (const bool attraction : {true, false}) {
+    ParticleStore s = dense_store();
+    const ListPolicy p = policy_for(s, attraction, skin);
+    NeighborList l;
+    rebuild_neighbors(s, l, p, true);
+    const auto at_build = reference_neighbors(s, p, 0.0);
+
+    // Move every particle by just under skin/2 in a random direction.
+    auto moved = [&](double step) {
+      ParticleStore m = s;
+      SplitMix64 g(17);
+      for (std::size_t i = 0; i < m.n; ++i) {
+        const double a = g.uniform(0.0, 2.0 * std::numbers::pi);
+        m.x[i] += step * std::cos(a);
+        m.y[i] += step * std::sin(a);
+      }
+      return m;
+    };
+    auto missing_and_new = [&](const ParticleStore& m) {
+      const auto now = reference_neighbors(m, p, 0.0);
+      std::size_t missing = 0, fresh = 0;
+      for (std::size_t i = 0; i < m.n; ++i) {
+        const auto listed = listed_partners(l, i);
+        const std::set<std::int32_t> g(listed.begin(), listed.end()), before(at_build[i].begin(), at_build[i].end());
+        for (auto j : now[i]) {
+          missing += g.count(j) == 0;
+          fresh += before.count(j) == 0;
+        }
+      }
+      return std::pair{missing, fresh};
+    };
+    const auto [missing, fresh] = missing_and_new(moved(0.499 * skin));
+    EXPECT_EQ(missing, 0u) << "pairs within the true cutoff absent from a list built < skin/2 ago";
+    // The moves were large enough to matter: pairs entered the cutoff that were outside
+    // it at the build (only the skin made them listed).
+    EXPECT_GT(fresh, 20u);
+    // Control: moves of two skins do lose pairs, so the check above can fail.
+    EXPECT_GT(missing_and_new(moved(2.0 * skin)).first, 0u);
+  }
+}
+
+// Every pair that the engine's pair kernel sees must be in its list: at the start of
+// each step, either the list is complete for the current positions, or the engine has
+// detected a move beyond skin/2 and rebuilds before evaluating forces.
+TEST(Neighbor, EngineRebuildsBeforeAnyPairIsMissed) {
+  SceneConfig sc = dense_scene({"particles.count=1200"});
+  Simulation sim(sc, agitated(sc, 0.02, 9), EngineOptions{2, false});
+  const double half = 0.5 * sim.skin();
+  ListPolicy p = policy_for(sim.store(), sim.effects().attraction, 0.0);
+  ASSERT_TRUE(p.attraction);
+  std::size_t checked = 0, pending = 0;
+  // Sweep over x: an O(N log N) reference that shares nothing with the cell grid.
+  auto check_complete = [&](const ParticleStore& s, const NeighborList& l, std::int64_t step) {
+    std::vector<std::size_t> by_x(s.n);
+    std::iota(by_x.begin(), by_x.end(), 0);
+    std::sort(by_x.begin(), by_x.end(), [&](auto a, auto b) { return s.x[a] < s.x[b]; });
+    const double reach = 6.0 * r_max_of(s);
+    for (std::size_t a = 0; a < s.n; ++a)
+      for (std::size_t b = a + 1; b < s.n && s.x[by_x[b]] - s.x[by_x[a]] < reach; ++b) {
+        const std::size_t i = by_x[a], j = by_x[b];
+        if (std::hypot(s.x[j] - s.x[i], s.y[j] - s.y[i]) >= cutoff(p, s.r[i], s.r[j], 0.0)) continue;
+        const auto li = listed_partners(l, i), lj = listed_partners(l, j);
+        ASSERT_TRUE(std::find(li.begin(), li.end(), static_cast<std::int32_t>(j)) != li.end())
+            << "step " << step << ": pair ids " << s.id[i] << "-" << s.id[j] << " within the cutoff but not listed";
+        ASSERT_TRUE(std::find(lj.begin(), lj.end(), static_cast<std::int32_t>(i)) != lj.end())
+            << "step " << step << ": the list is not symmetric for ids " << s.id[j] << "-" << s.id[i];
+      }
+  };
+  double prev_max = 0.0;
+  std::size_t prev_builds = sim.list_builds();
+  for (int k = 0; k < 150; ++k) {
+    const ParticleStore& s = sim.store();
+    double m2 = 0.0;
+    for (std::size_t i = 0; i < s.n; ++i) {
+      const double dx = s.x[i] - s.x_ref[i], dy = s.y[i] - s.y_ref[i];
+      m2 = std::max(m2, dx * dx + dy * dy);
+    }
+    prev_max = std::sqrt(m2);
+    if (prev_max <= half) {
+      check_complete(s, sim.neighbors(), sim.steps());
+      if (testing::Test::HasFatalFailure()) return;
+      ++checked;
+    } else {
+      ++pending;
+    }
+    prev_builds = sim.list_builds();
+    sim.step();
+    if (prev_max > half)
+      ASSERT_GT(sim.list_builds(), prev_builds) << "moved " << prev_max / kUm << " um > skin/2 but no rebuild at step " << k;
+  }
+  EXPECT_GT(checked, 100u);
+  EXPECT_GT(pending, 3u) << "the run should have needed several rebuilds";
+  EXPECT_LT(sim.list_builds(), 100u) << "the list should not be rebuilt every step";
+}
+
+// Bit interleave written out: bit b of x goes to bit 2b, bit b of y to bit 2b+1.
+std::uint32_t interleave(std::uint32_t x, std::uint32_t y) {
+  std::uint32_t k = 0;
+  for (int b = 0; b < 16; ++b) k |= ((x >> b) & 1u) << (2 * b) | ((y >> b) & 1u) << (2 * b + 1);
+  return k;
+}
+
+TEST(Neighbor, MortonKeyInterleavesBits) {
+  EXPECT_EQ(morton_key(0, 0), 0u);
+  EXPECT_EQ(morton_key(1, 0), 1u);
+  EXPECT_EQ(morton_key(0, 1), 2u);
+  EXPECT_EQ(morton_key(1, 1), 3u);
+  EXPECT_EQ(morton_key(2, 0), 4u);
+  EXPECT_EQ(morton_key(3, 5), 0b100111u);
+  for (int x : {0, 1, 7, 100, 255, 1023, 32767})
+    for (int y : {0, 2, 9, 77, 512, 20000, 32767})
+      EXPECT_EQ(morton_key(x, y), interleave(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y))) << x << "," << y;
+}
+
+// The grid of the list (cells at least one list cutoff wide, as many as fit), for keys.
+struct Cells {
+  int nx, ny;
+  double cw, ch;
+  std::uint32_t key(double x, double y) const {
+    auto idx = [](double v, double c, int n) {
+      const double f = std::floor(v / c);
+      return f <= 0 ? 0 : f >= n ? n - 1 : static_cast<int>(f);
+    };
+    return interleave(static_cast<std::uint32_t>(idx(x, cw, nx)), static_cast<std::uint32_t>(idx(y, ch, ny)));
+  }
+};
+Cells cells_for(const ListPolicy& p) {
+  const double cut = max_list_cutoff(p);
+  EXPECT_DOUBLE_EQ(cut, (p.attraction ? 6.0 * p.r_max : 2.0 * p.r_max) + p.skin);
+  Cells c;
+  c.nx = std::max(1, static_cast<int>(std::floor(p.width / cut)));
+  c.ny = std::max(1, static_cast<int>(std::floor(p.height / cut)));
+  c.cw = p.width / c.nx;
+  c.ch = p.height / c.ny;
+  return c;
+}
+
+TEST(Neighbor, MortonOrderIsSortedPermutation) {
+  ParticleStore s = dense_store();
+  // Scramble the storage first so that ids and slots are unrelated.
+  std::vector<std::int32_t> shuffle(s.n);
+  std::iota(shuffle.begin(), shuffle.end(), 0);
+  SplitMix64 g(4);
+  for (std::size_t k = s.n - 1; k > 0; --k) std::swap(shuffle[k], shuffle[g.next() % (k + 1)]);
+  s.permute(shuffle);
+  for (std::size_t k = 0; k < s.n; ++k) ASSERT_EQ(s.slot_of_id[static_cast<std::size_t>(s.id[k])], static_cast<std::int32_t>(k));
+
+  for (const bool attraction : {true, false}) {
+    const ListPolicy p = policy_for(s, attraction, 0.5 * kUm);
+    const auto order = morton_order(s, p);
+    ASSERT_EQ(order.size(), s.n);
+    std::vector<std::int32_t> sorted = order;
+    std::sort(sorted.begin(), sorted.end());
+    for (std::size_t k = 0; k < s.n; ++k) ASSERT_EQ(sorted[k], static_cast<std::int32_t>(k)) << "not a permutation";
+    const Cells c = cells_for(p);
+    EXPECT_GT(c.nx * c.ny, 8);
+    for (std::size_t k = 1; k < s.n; ++k) {
+      const auto a = static_cast<std::size_t>(order[k - 1]), b = static_cast<std::size_t>(order[k]);
+      const auto ka = c.key(s.x[a], s.y[a]), kb = c.key(s.x[b], s.y[b]);
+      ASSERT_TRUE(ka < kb || (ka == kb && s.id[a] < s.id[b]))
+          << "position " << k << ": (key " << ka << ", id " << s.id[a] << ") before (key " << kb << ", id " << s.id[b] << ")";
+    }
+
+    // Re-sorting moves every per-particle array with its particle.
+    ParticleStore t = s;
+    NeighborList l;
+    rebuild_neighbors(t, l, p, true);
+    std::size_t moved = 0;
+    for (std::size_t k = 0; k < t.n; ++k) {
+      ASSERT_EQ(t.id[k], s.id[static_cast<std::size_t>(order[k])]);
+      const auto o = static_cast<std::size_t>(s.slot_of_id[static_cast<std::size_t>(t.id[k])]);
+      ASSERT_EQ(t.slot_of_id[static_cast<std::size_t>(t.id[k])], static_cast<std::int32_t>(k));
+      moved += o != k;
+      for (auto v : {&ParticleStore::x, &ParticleStore::y, &ParticleStore::vx, &ParticleStore::vy,
+                     &ParticleStore::omega, &ParticleStore::r, &ParticleStore::m, &ParticleStore::inv_I})
+        ASSERT_EQ((t.*v)[k], (s.*v)[o]);
+      for (std::size_t w = 0; w < 4; ++w) ASSERT_EQ(t.wall_delta[w][k], s.wall_delta[w][o]);
+    }
+    EXPECT_GT(moved, s.n / 2);
+    // The ghost slot stays last and untouched.
+    EXPECT_EQ(t.id[t.n], -1);
+    EXPECT_EQ(t.r[t.n], 0.0);
+  }
+}
+
+TEST(Neighbor, EngineStorageIsInMortonOrder) {
+  const SceneConfig sc = dense_scene();
+  Simulation sim(sc, EngineOptions{2, true});
+  const ParticleStore& s = sim.store();
+  const ListPolicy p = policy_for(s, sim.effects().attraction, sim.skin());
+  const Cells c = cells_for(p);
+  for (std::size_t k = 1; k < s.n; ++k) {
+    const auto ka = c.key(s.x[k - 1], s.y[k - 1]), kb = c.key(s.x[k], s.y[k]);
+    ASSERT_TRUE(ka < kb || (ka == kb && s.id[k - 1] < s.id[k])) << "slot " << k;
+  }
+  std::size_t displaced = 0;
+  for (std::size_t k = 0; k < s.n; ++k) {
+    ASSERT_EQ(s.slot_of_id[static_cast<std::size_t>(s.id[k])], static_cast<std::int32_t>(k));
+    displaced += s.id[k] != static_cast<std::int64_t>(k);
+  }
+  EXPECT_GT(displaced, s.n / 2) << "placement order is not Morton order; the sort should have moved most disks";
+}
+
+// (id, partner id, delta bits) for every non-zero history entry, from a store and list.
+std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> history_by_id(const ParticleStore& s, const NeighborList& l) {
+  std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> h;
+  for (std::size_t i = 0; i < s.n; ++i)
+    for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
+      const double d = l.delta[static_cast<std::size_t>(k)];
+      if (d != 0.0) h.emplace_back(s.id[i], s.id[static_cast<std::size_t>(l.j[static_cast<std::size_t>(k)])], std::bit_cast<std::uint64_t>(d));
+    }
+  std::sort(h.begin(), h.end());
+  return h;
+}
+
+std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> history_of(const Simulation& sim) {
+  std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> h;
+  for (const auto& e : sim.pair_history()) h.emplace_back(e.a, e.b, std::bit_cast<std::uint64_t>(e.delta));
+  return h;
+}
+
+TEST(Neighbor, TangentialHistorySurvivesResort) {
+  const SceneConfig sc = dense_scene();
+  ASSERT_GT(sc.mu_s, 0.0);
+  const auto init = agitated(sc, 0.01, 5);
+  Simulation sim(sc, init, EngineOptions{2, true});
+  ASSERT_TRUE(sim.effects().friction);
+  sim.run_steps(300);
+  const auto before = history_of(sim);
+  ASSERT_GT(before.size(), 300u) << "too few contacts with tangential history to test anything";
+  EXPECT_EQ(before, history_by_id(sim.store(), sim.neighbors()));
+  // History is kept per pair, once from each side (full list).
+  std::size_t mirrored = 0;
+  for (const auto& [a, b, d] : before)
+    mirrored += std::binary_search(before.begin(), before.end(), std::tuple{b, a, d});
+  EXPECT_EQ(mirrored, before.size()) << "every history entry should have its mirror entry with the same delta";
+
+  // Re-sort a copy of the storage exactly as the engine would, with its policy.
+  ParticleStore s = sim.store();
+  NeighborList l = sim.neighbors();
+  ListPolicy p = policy_for(s, sim.effects().attraction, sim.skin(), sc.width, sc.height);
+  rebuild_neighbors(s, l, p, true);
+  std::size_t moved = 0;
+  for (std::size_t k = 0; k < s.n; ++k) moved += s.id[k] != sim.store().id[k];
+  EXPECT_GT(moved, 0u) << "the re-sort should have changed the storage order";
+  EXPECT_EQ(history_by_id(s, l), before);
+  // And a rebuild without re-sort as well.
+  rebuild_neighbors(s, l, p, false);
+  EXPECT_EQ(history_by_id(s, l), before);
+
+  // Through the engine: a forced re-sort, then continuing, equals continuing without it.
+  Simulation other(sc, init, EngineOptions{2, true});
+  other.run_steps(300);
+  ASSERT_EQ(other.state_hash(), sim.state_hash());
+  const std::size_t builds = sim.list_builds();
+  sim.request_rebuild(true);
+  EXPECT_EQ(history_of(sim), before) << "requesting a rebuild must not touch the history";
+  sim.step();
+  other.step();
+  EXPECT_EQ(sim.list_builds(), builds + 1);
+  EXPECT_EQ(sim.state_hash(), other.state_hash());
+  sim.run_steps(150);
+  other.run_steps(150);
+  EXPECT_EQ(sim.state_hash(), other.state_hash());
+  EXPECT_FALSE(history_of(sim).empty());
+}
+
+TEST(Neighbor, DeterministicModeIndependentOfSortIntervalAndSkin) {
+  // Same scene and initial state; only the list's bookkeeping differs.
+  struct Variant {
+    const char* skin;
+    const char* sort_every;
+  };
+  const Variant variants[] = {{"0.3 um", "1"}, {"1 um", "5"}, {"2.5 um", "3"}};
+  std::vector<std::uint64_t> hashes;
+  std::vector<std::size_t> builds;
+  std::vector<std::size_t> entries;
+  const auto init = agitated(dense_scene(), 0.01, 5);
+  for (const auto& v : variants) {
+    const SceneConfig sc =
+        dense_scene({std::string("neighbor.skin=") + v.skin, std::string("neighbor.sort_every=") + v.sort_every});
+    Simulation sim(sc, init, EngineOptions{2, true});
+    sim.run_steps(400);
+    hashes.push_back(sim.state_hash());
+    builds.push_back(sim.list_builds());
+    entries.push_back(sim.neighbors().entries());
+    EXPECT_FALSE(sim.pair_history().empty());
+  }
+  EXPECT_EQ(hashes[0], hashes[1]) << "skin 0.3 um / sort every 1 vs skin 1 um / sort every 5";
+  EXPECT_EQ(hashes[0], hashes[2]) << "skin 0.3 um / sort every 1 vs skin 2.5 um / sort every 3";
+  // The variants really did different work.
+  EXPECT_GT(builds[0], builds[1]);
+  EXPECT_GT(builds[1], builds[2]);
+  EXPECT_LT(entries[0], entries[2]);
+  // And the state did evolve (the hash is not that of the initial state).
+  const SceneConfig sc = dense_scene();
+  Simulation fresh(sc, init, EngineOptions{2, true});
+  EXPECT_NE(fresh.state_hash(), hashes[0]);
+}
+
+}  // namespace
+}  // namespace dempack
