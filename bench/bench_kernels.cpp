@@ -6,6 +6,7 @@
 // pairs) per second. Environment: DEMPACK_BENCH_N overrides N (CI runs a small smoke
 // version), DEMPACK_BENCH_THREADS the thread count (default 1).
 #include <benchmark/benchmark.h>
+#include <tbb/task_arena.h>
 
 #include <cstdlib>
 #include <map>
@@ -97,7 +98,8 @@ void BM_NeighborBuild(benchmark::State& st) {
   pol.width = p.scene.width;
   pol.height = p.scene.height;
   pol.r_max = p.scene.radius_max;
-  for (auto _ : st) rebuild_neighbors(s, l, pol, false);
+  tbb::task_arena arena(static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1)));
+  for (auto _ : st) arena.execute([&] { rebuild_neighbors(s, l, pol, false); });
   st.counters["particles_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
 }

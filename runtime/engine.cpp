@@ -136,7 +136,9 @@ void Simulation::init_state(const std::vector<ParticleInit>& init) {
   effects_ = resolve_effects(scene_);
   policy_.attraction = effects_.attraction;
   policy_.cutoff_factor = scene_.cutoff_factor;
-  policy_.skin = scene_.skin > 0.0 ? scene_.skin : 0.5 * rmin;
+  // Automatic skin: measured best on the paper scenes (README, Performance): about one
+  // small radius for monosized beds, two smallest radii for wide size ranges.
+  policy_.skin = scene_.skin > 0.0 ? scene_.skin : std::min(0.5 * (rmin + rmax), 2.0 * rmin);
   policy_.width = scene_.width;
   policy_.height = scene_.height;
   policy_.r_max = rmax;

@@ -14,7 +14,8 @@ namespace dempack {
 
 namespace {
 
-constexpr std::size_t kGrain = 256;
+constexpr std::size_t kBlock = 256;  // particles per build block (fixed: the result never depends on it)
+constexpr int kMaxClasses = 8;
 
 inline double pair_cut(const ListPolicy& p, double rsum) {
   return (p.attraction ? p.cutoff_factor * rsum : rsum) + p.skin;
@@ -25,39 +26,125 @@ inline std::int32_t padded(std::int32_t c) {
   return (c + w - 1) / w * w;
 }
 
-Grid make_grid(const ParticleStore& s, const ListPolicy& p) {
-  Grid g;
-  const double cut = max_list_cutoff(p);
-  g.nx = std::max(1, static_cast<int>(std::floor(p.width / cut)));
-  g.ny = std::max(1, static_cast<int>(std::floor(p.height / cut)));
-  g.nx = std::min(g.nx, 1 << 15);
-  g.ny = std::min(g.ny, 1 << 15);
-  g.cw = p.width / g.nx;
-  g.ch = p.height / g.ny;
-  const std::size_t ncell = static_cast<std::size_t>(g.nx) * static_cast<std::size_t>(g.ny);
-  std::vector<std::int32_t> cell_of(s.n);
-  g.cell_start.assign(ncell + 1, 0);
-  for (std::size_t i = 0; i < s.n; ++i) {
-    cell_of[i] = g.cell_y(s.y[i]) * g.nx + g.cell_x(s.x[i]);
-    ++g.cell_start[static_cast<std::size_t>(cell_of[i]) + 1];
-  }
-  std::partial_sum(g.cell_start.begin(), g.cell_start.end(), g.cell_start.begin());
-  g.items.resize(s.n);
-  std::vector<std::int32_t> fill(g.cell_start.begin(), g.cell_start.end() - 1);
-  for (std::size_t i = 0; i < s.n; ++i) g.items[static_cast<std::size_t>(fill[static_cast<std::size_t>(cell_of[i])]++)] = static_cast<std::int32_t>(i);
-  return g;
+// One size class: its particles binned in a grid covering their bounding box.
+struct ClassGrid {
+  double rmax = 0;
+  double c = 1, x0 = 0, y0 = 0;
+  int nx = 1, ny = 1;
+  std::vector<std::int32_t> cell_start;  // nx*ny + 1
+  std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot in a cell
+};
+
+struct Search {
+  int nclasses = 1;
+  double rmin = 0;
+  std::vector<ClassGrid> grids;
+};
+
+inline int class_of(double r, double rmin, int ncl) {
+  if (!(r > rmin)) return 0;
+  const int k = static_cast<int>(std::floor(std::log2(r / rmin)));
+  return std::min(ncl - 1, std::max(0, k));
 }
 
-// Calls f(j) for every candidate partner slot j != i in the 3x3 block of cells around i.
+Search make_search(const ParticleStore& s, const ListPolicy& p) {
+  Search se;
+  const std::size_t n = s.n;
+  double rmin = 0, rmax = 0;
+  if (n) {
+    rmin = rmax = s.r[0];
+    for (std::size_t i = 1; i < n; ++i) {
+      rmin = std::min(rmin, s.r[i]);
+      rmax = std::max(rmax, s.r[i]);
+    }
+  }
+  se.rmin = rmin;
+  se.nclasses = rmin > 0 ? std::min(kMaxClasses, 1 + static_cast<int>(std::floor(std::log2(rmax / rmin)))) : 1;
+  se.grids.resize(static_cast<std::size_t>(se.nclasses));
+  std::vector<std::int32_t> cls(n);
+  std::vector<double> bx0(se.grids.size(), 1e300), by0(se.grids.size(), 1e300), bx1(se.grids.size(), -1e300),
+      by1(se.grids.size(), -1e300);
+  for (std::size_t i = 0; i < n; ++i) {
+    const int k = class_of(s.r[i], rmin, se.nclasses);
+    cls[i] = k;
+    auto& g = se.grids[static_cast<std::size_t>(k)];
+    g.rmax = std::max(g.rmax, s.r[i]);
+    const auto kk = static_cast<std::size_t>(k);
+    // Bounding box of the finite positions (non-finite ones are caught by the engine's guard).
+    if (std::isfinite(s.x[i]) && std::isfinite(s.y[i])) {
+      bx0[kk] = std::min(bx0[kk], s.x[i]);
+      bx1[kk] = std::max(bx1[kk], s.x[i]);
+      by0[kk] = std::min(by0[kk], s.y[i]);
+      by1[kk] = std::max(by1[kk], s.y[i]);
+    }
+  }
+  for (std::size_t k = 0; k < se.grids.size(); ++k) {
+    auto& g = se.grids[k];
+    if (g.rmax == 0 || bx0[k] > bx1[k]) {
+      g.cell_start.assign(2, 0);
+      continue;
+    }
+    g.c = pair_cut(p, 2.0 * g.rmax);
+    g.x0 = bx0[k];
+    g.y0 = by0[k];
+    const double span = std::max(bx1[k] - bx0[k], by1[k] - by0[k]);
+    // Never more cells than about 4 per particle of the whole store (guards against a stray particle).
+    const double max_cells = 4.0 * static_cast<double>(n) + 16.0;
+    while (((bx1[k] - bx0[k]) / g.c + 1) * ((by1[k] - by0[k]) / g.c + 1) > max_cells) g.c *= 2;
+    (void)span;
+    g.nx = static_cast<int>((bx1[k] - bx0[k]) / g.c) + 1;
+    g.ny = static_cast<int>((by1[k] - by0[k]) / g.c) + 1;
+    g.cell_start.assign(static_cast<std::size_t>(g.nx) * static_cast<std::size_t>(g.ny) + 1, 0);
+  }
+  std::vector<std::int32_t> cell_of(n, -1);
+  for (std::size_t i = 0; i < n; ++i) {
+    auto& g = se.grids[static_cast<std::size_t>(cls[i])];
+    if (!std::isfinite(s.x[i]) || !std::isfinite(s.y[i])) continue;
+    const int cx = std::min(g.nx - 1, static_cast<int>((s.x[i] - g.x0) / g.c));
+    const int cy = std::min(g.ny - 1, static_cast<int>((s.y[i] - g.y0) / g.c));
+    cell_of[i] = cy * g.nx + cx;
+    ++g.cell_start[static_cast<std::size_t>(cell_of[i]) + 1];
+  }
+  for (auto& g : se.grids) {
+    std::partial_sum(g.cell_start.begin(), g.cell_start.end(), g.cell_start.begin());
+    g.items.resize(static_cast<std::size_t>(g.cell_start.back()));
+  }
+  std::vector<std::vector<std::int32_t>> fill(se.grids.size());
+  for (std::size_t k = 0; k < se.grids.size(); ++k)
+    fill[k].assign(se.grids[k].cell_start.begin(), se.grids[k].cell_start.end() - 1);
+  for (std::size_t i = 0; i < n; ++i) {
+    if (cell_of[i] < 0) continue;
+    const auto k = static_cast<std::size_t>(cls[i]);
+    se.grids[k].items[static_cast<std::size_t>(fill[k][static_cast<std::size_t>(cell_of[i])]++)] = static_cast<std::int32_t>(i);
+  }
+  return se;
+}
+
+// Calls f(j) for every slot j != i of every class within i's reach of that class.
 template <class F>
-inline void for_candidates(const Grid& g, const ParticleStore& s, std::size_t i, F&& f) {
-  const int cx = g.cell_x(s.x[i]), cy = g.cell_y(s.y[i]);
-  for (int yy = std::max(0, cy - 1); yy <= std::min(g.ny - 1, cy + 1); ++yy) {
-    for (int xx = std::max(0, cx - 1); xx <= std::min(g.nx - 1, cx + 1); ++xx) {
-      const auto c = static_cast<std::size_t>(yy * g.nx + xx);
-      for (std::int32_t k = g.cell_start[c]; k < g.cell_start[c + 1]; ++k) {
-        const std::int32_t j = g.items[static_cast<std::size_t>(k)];
-        if (static_cast<std::size_t>(j) != i) f(j);
+inline void for_candidates(const Search& se, const ParticleStore& s, const ListPolicy& p, std::size_t i, F&& f) {
+  const double xi = s.x[i], yi = s.y[i], ri = s.r[i];
+  for (const ClassGrid& g : se.grids) {
+    if (g.items.empty()) continue;
+    const double reach = pair_cut(p, ri + g.rmax);
+    const double reach2 = reach * reach;
+    const int cx0 = std::max(0, static_cast<int>(std::floor((xi - reach - g.x0) / g.c)));
+    const int cx1 = std::min(g.nx - 1, static_cast<int>(std::floor((xi + reach - g.x0) / g.c)));
+    const int cy0 = std::max(0, static_cast<int>(std::floor((yi - reach - g.y0) / g.c)));
+    const int cy1 = std::min(g.ny - 1, static_cast<int>(std::floor((yi + reach - g.y0) / g.c)));
+    for (int cy = cy0; cy <= cy1; ++cy) {
+      const double ylo = g.y0 + cy * g.c, yhi = ylo + g.c;
+      const double dy = std::max({0.0, ylo - yi, yi - yhi});
+      if (dy * dy > reach2) continue;
+      for (int cx = cx0; cx <= cx1; ++cx) {
+        const double xlo = g.x0 + cx * g.c, xhi = xlo + g.c;
+        const double dx = std::max({0.0, xlo - xi, xi - xhi});
+        if (dx * dx + dy * dy > reach2) continue;
+        const auto c = static_cast<std::size_t>(cy * g.nx + cx);
+        for (std::int32_t k = g.cell_start[c]; k < g.cell_start[c + 1]; ++k) {
+          const std::int32_t j = g.items[static_cast<std::size_t>(k)];
+          if (static_cast<std::size_t>(j) != i) f(j);
+        }
       }
     }
   }
@@ -69,47 +156,25 @@ inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, s
   return dx * dx + dy * dy < c * c;
 }
 
-// History of the old list, regrouped by particle id: for id a, entries
-// [off[a], off[a+1]) of (partner id, delta), ascending partner id.
-struct IdHistory {
-  std::vector<std::int32_t> off;
-  std::vector<std::pair<std::int64_t, double>> items;
-};
-
-IdHistory collect_history(const ParticleStore& s, const NeighborList& list) {
-  IdHistory h;
-  h.off.assign(s.n + 1, 0);
-  if (list.count.size() != s.n) return h;
-  for (std::size_t i = 0; i < s.n; ++i) {
-    std::int32_t c = 0;
-    for (std::int32_t k = list.start[i]; k < list.start[i] + list.count[i]; ++k)
-      if (list.delta[static_cast<std::size_t>(k)] != 0.0) ++c;
-    h.off[static_cast<std::size_t>(s.id[i]) + 1] = c;
+// Sorts a short run of (partner id, slot) pairs: insertion sort for the common short
+// lists, std::sort beyond.
+inline void sort_by_id(std::pair<std::int64_t, std::int32_t>* b, std::pair<std::int64_t, std::int32_t>* e) {
+  if (e - b > 48) {
+    std::sort(b, e);
+    return;
   }
-  std::partial_sum(h.off.begin(), h.off.end(), h.off.begin());
-  h.items.resize(static_cast<std::size_t>(h.off.back()));
-  for (std::size_t i = 0; i < s.n; ++i) {
-    auto w = static_cast<std::size_t>(h.off[static_cast<std::size_t>(s.id[i])]);
-    for (std::int32_t k = list.start[i]; k < list.start[i] + list.count[i]; ++k) {
-      const double d = list.delta[static_cast<std::size_t>(k)];
-      if (d != 0.0) h.items[w++] = {s.id[static_cast<std::size_t>(list.j[static_cast<std::size_t>(k)])], d};
+  for (auto* it = b + 1; it < e; ++it) {
+    auto v = *it;
+    auto* h = it;
+    while (h > b && (h - 1)->first > v.first) {
+      *h = *(h - 1);
+      --h;
     }
+    *h = v;
   }
-  return h;
 }
 
 }  // namespace
-
-int Grid::cell_x(double x) const {
-  const double c = std::floor(x / cw);
-  if (!(c > 0)) return 0;  // also catches NaN
-  return c >= nx ? nx - 1 : static_cast<int>(c);
-}
-int Grid::cell_y(double y) const {
-  const double c = std::floor(y / ch);
-  if (!(c > 0)) return 0;
-  return c >= ny ? ny - 1 : static_cast<int>(c);
-}
 
 double max_list_cutoff(const ListPolicy& p) { return pair_cut(p, 2.0 * p.r_max); }
 
@@ -126,10 +191,20 @@ std::uint32_t morton_key(int cx, int cy) {
 }
 
 std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy& p) {
-  const Grid g = make_grid(s, p);
+  // Cells of the smallest pair's list cutoff over the box (positions outside are clamped).
+  double rmin = s.n ? s.r[0] : 0.0;
+  for (std::size_t i = 1; i < s.n; ++i) rmin = std::min(rmin, s.r[i]);
+  const double c = std::max(pair_cut(p, 2.0 * rmin), 1e-300);
+  const int nx = std::min(1 << 16, std::max(1, static_cast<int>(p.width / c) + 1));
+  const int ny = std::min(1 << 16, std::max(1, static_cast<int>(p.height / c) + 1));
+  auto cell = [&](double v, int nmax) {
+    const double q = std::floor(v / c);
+    if (!(q > 0)) return 0;
+    return q >= nmax ? nmax - 1 : static_cast<int>(q);
+  };
   std::vector<std::pair<std::uint64_t, std::int32_t>> keyed(s.n);
   for (std::size_t i = 0; i < s.n; ++i) {
-    const std::uint64_t key = morton_key(g.cell_x(s.x[i]), g.cell_y(s.y[i]));
+    const std::uint64_t key = morton_key(cell(s.x[i], nx), cell(s.y[i], ny));
     keyed[i] = {(key << 32) | static_cast<std::uint64_t>(s.id[i]), static_cast<std::int32_t>(i)};
   }
   // Keys are unique (id in the low half), so the order is total and the sort deterministic.
@@ -140,43 +215,74 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
 }
 
 void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p, bool resort) {
-  const IdHistory hist = collect_history(s, list);
+  const std::size_t n = s.n;
+  // The old list and the old slot <-> id maps carry the history across the permutation.
+  NeighborList old;
+  std::swap(old, list);
+  list.builds = old.builds;
+  const bool carry = old.count.size() == n && !old.delta.empty();
+  std::vector<std::int64_t> old_id;
+  std::vector<std::int32_t> old_slot_of_id;
+  if (carry) {
+    old_id.assign(s.id.begin(), s.id.end());
+    old_slot_of_id = s.slot_of_id;
+  }
   if (resort) s.permute(morton_order(s, p));
 
-  const Grid g = make_grid(s, p);
-  const std::size_t n = s.n;
-  list.count.assign(n, 0);
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, kGrain), [&](const auto& rg) {
-    for (std::size_t i = rg.begin(); i != rg.end(); ++i) {
-      std::int32_t c = 0;
-      for_candidates(g, s, i, [&](std::int32_t j) { c += listed(s, p, i, static_cast<std::size_t>(j)); });
-      list.count[i] = c;
+  const Search se = make_search(s, p);
+  const std::size_t nblocks = (n + kBlock - 1) / kBlock;
+  struct BlockOut {
+    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle
+    std::vector<std::int32_t> counts;
+  };
+  std::vector<BlockOut> blocks(nblocks);
+  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+    BlockOut& out = blocks[b];
+    const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
+    out.counts.resize(i1 - i0);
+    for (std::size_t i = i0; i < i1; ++i) {
+      const std::size_t first = out.items.size();
+      for_candidates(se, s, p, i, [&](std::int32_t j) {
+        if (listed(s, p, i, static_cast<std::size_t>(j))) out.items.emplace_back(s.id[static_cast<std::size_t>(j)], j);
+      });
+      sort_by_id(out.items.data() + first, out.items.data() + out.items.size());
+      out.counts[i - i0] = static_cast<std::int32_t>(out.items.size() - first);
     }
   });
+  list.count.resize(n);
   list.start.assign(n + 1, 0);
-  for (std::size_t i = 0; i < n; ++i) list.start[i + 1] = list.start[i] + padded(list.count[i]);
+  for (std::size_t b = 0; b < nblocks; ++b)
+    for (std::size_t k = 0; k < blocks[b].counts.size(); ++k) {
+      const std::size_t i = b * kBlock + k;
+      list.count[i] = blocks[b].counts[k];
+      list.start[i + 1] = list.start[i] + padded(list.count[i]);
+    }
   const auto total = static_cast<std::size_t>(list.start[n]);
   list.j.assign(total, static_cast<std::int32_t>(n));
   list.delta.assign(total, 0.0);
 
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, kGrain), [&](const auto& rg) {
-    std::vector<std::pair<std::int64_t, std::int32_t>> tmp;
-    for (std::size_t i = rg.begin(); i != rg.end(); ++i) {
-      tmp.clear();
-      for_candidates(g, s, i, [&](std::int32_t j) {
-        if (listed(s, p, i, static_cast<std::size_t>(j))) tmp.emplace_back(s.id[static_cast<std::size_t>(j)], j);
-      });
-      std::sort(tmp.begin(), tmp.end());
-      const auto b = static_cast<std::size_t>(list.start[i]);
-      // Carry history: both sequences are sorted by partner id.
-      const auto a = static_cast<std::size_t>(s.id[i]);
-      auto h = static_cast<std::size_t>(hist.off[a]);
-      const auto he = static_cast<std::size_t>(hist.off[a + 1]);
-      for (std::size_t k = 0; k < tmp.size(); ++k) {
-        list.j[b + k] = tmp[k].second;
-        while (h < he && hist.items[h].first < tmp[k].first) ++h;
-        if (h < he && hist.items[h].first == tmp[k].first) list.delta[b + k] = hist.items[h].second;
+  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+    const BlockOut& in = blocks[b];
+    std::size_t r = 0;
+    const std::size_t i0 = b * kBlock;
+    for (std::size_t k = 0; k < in.counts.size(); ++k) {
+      const std::size_t i = i0 + k;
+      const auto base = static_cast<std::size_t>(list.start[i]);
+      const auto cnt = static_cast<std::size_t>(in.counts[k]);
+      // History: walk the particle's old entries (ascending partner id) alongside the new ones.
+      std::size_t h = 0, he = 0, ob = 0;
+      if (carry) {
+        const auto os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(s.id[i])]);
+        ob = static_cast<std::size_t>(old.start[os]);
+        he = static_cast<std::size_t>(old.count[os]);
       }
+      for (std::size_t e = 0; e < cnt; ++e) {
+        const auto& it = in.items[r + e];
+        list.j[base + e] = it.second;
+        while (h < he && old_id[static_cast<std::size_t>(old.j[ob + h])] < it.first) ++h;
+        if (h < he && old_id[static_cast<std::size_t>(old.j[ob + h])] == it.first) list.delta[base + e] = old.delta[ob + h];
+      }
+      r += cnt;
     }
   });
   // A pair with history that dropped out of the list had separated (its delta would be

@@ -14,6 +14,12 @@
 //
 // Tangential history lives per list slot (`delta`) and is carried across rebuilds and
 // re-sorts by the pair of ids, never by slot.
+//
+// Search structure for size ratios up to 1:7 and beyond: particles are split into size
+// classes whose radii differ by at most 2x, each class with its own cell grid sized for
+// its largest same-class pair. Particle i searches class B's grid only within its own
+// reach f (R_i + R_max(B)) + skin, skipping cells whose nearest point is beyond it, so a
+// small particle does not scan the area a large pair needs.
 #pragma once
 
 #include <cstdint>
@@ -39,16 +45,6 @@ struct NeighborList {
   std::size_t builds = 0;
 
   std::size_t entries() const { return count.empty() ? 0 : static_cast<std::size_t>(start.back()); }
-};
-
-struct Grid {
-  int nx = 1, ny = 1;
-  double cw = 1, ch = 1;  // cell width, height (>= list cutoff)
-  std::vector<std::int32_t> cell_start;  // nx*ny + 1
-  std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot inside a cell
-
-  int cell_x(double x) const;
-  int cell_y(double y) const;
 };
 
 // Maximum list cutoff of any pair for this policy (largest pair + skin).
