@@ -62,7 +62,7 @@ double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     }
     const double ddx = x - s.x_ref[i], ddy = y - s.y_ref[i];
     const double d2 = ddx * ddx + ddy * ddy;
-    bad |= !(d2 == d2) || !std::isfinite(vx) || !std::isfinite(vy);
+    bad |= !std::isfinite(d2) || !std::isfinite(vx) || !std::isfinite(vy);
     maxd2 = d2 > maxd2 ? d2 : maxd2;
   }
   return bad ? std::nan("") : maxd2;

@@ -105,7 +105,15 @@ RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
   fs::remove(dir / "summary.json", ec);  // a stale summary must not mark this run complete
 
   const auto wall0 = Clock::now();
-  Simulation sim(sc, opt.engine);
+  std::unique_ptr<Simulation> sim_ptr;
+  try {
+    sim_ptr = std::make_unique<Simulation>(sc, opt.engine);
+  } catch (const SimulationError& e) {
+    std::cerr << "dempack: invalid initial state: " << e.what() << '\n';
+    out.exit_code = kExitSimulationError;
+    return out;
+  }
+  Simulation& sim = *sim_ptr;
   const std::size_t n = sim.store().n;
   std::unique_ptr<H5mdWriter> traj;
   if (opt.write_trajectory) {

@@ -8,6 +8,7 @@
 #include <thread>
 
 #include <tbb/blocked_range.h>
+#include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_reduce.h>
 
@@ -112,7 +113,11 @@ Simulation::Simulation(const SceneConfig& scene, const std::vector<ParticleInit>
 Simulation::~Simulation() = default;
 
 void Simulation::init_state(const std::vector<ParticleInit>& init) {
+  // TBB never runs more workers than its process-wide limit (by default the number of
+  // cores), whatever the arena asks for: report the number that actually runs.
+  const int limit = static_cast<int>(tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism));
   threads_ = opt_.threads > 0 ? opt_.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  threads_ = std::max(1, std::min(threads_, limit));
   arena_ = std::make_unique<tbb::task_arena>(threads_);
   const std::size_t n = init.size();
   store_.resize(n);
@@ -285,7 +290,32 @@ void Simulation::check_overlaps() {
         wj = j;
       }
     }
-  peak_overlap_ = std::max(peak_overlap_, worst);
+  // Walls: the overlap is R minus the signed distance of the centre from the wall.
+  double worst_wall = 0.0;
+  std::size_t ww = 0;
+  int wall = -1;
+  for (std::size_t i = 0; i < s.n; ++i) {
+    const double dist[4] = {s.x[i], scene_.width - s.x[i], s.y[i], scene_.height - s.y[i]};
+    for (int k = 0; k < 4; ++k) {
+      if (!effects_.walls[static_cast<std::size_t>(k)]) continue;
+      const double ratio = (s.r[i] - dist[k]) / s.r[i];
+      if (ratio > worst_wall) {
+        worst_wall = ratio;
+        ww = i;
+        wall = k;
+      }
+    }
+  }
+  peak_overlap_ = std::max({peak_overlap_, worst, worst_wall});
+  if (worst_wall > bound && worst_wall >= worst) {
+    static const char* names[4] = {"left", "right", "bottom", "top"};
+    std::ostringstream m;
+    m << "step " << steps_ << " (t = " << time() << " s): particle " << s.id[ww] << " overlaps the " << names[wall]
+      << " wall by " << 100.0 * worst_wall << "% of its radius (bound: " << 100.0 * bound << "%, "
+      << (steps_ == 0 ? "initial states" : "run.max_overlap_fraction")
+      << "). Likely cause: contacts too soft for the impact speeds (kn, mass scale) or dt too large; run `dempack check`";
+    throw SimulationError(m.str());
+  }
   if (worst <= bound && worst < 2.0) return;
   const double dx = s.x[wj] - s.x[wi], dy = s.y[wj] - s.y[wi];
   const double d = std::sqrt(dx * dx + dy * dy);

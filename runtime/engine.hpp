@@ -86,7 +86,8 @@ class Simulation {
   std::pair<double, double> kinetic_energy() const;
   // Largest pair overlap relative to the smaller radius, over listed pairs, now.
   double max_relative_overlap() const;
-  // Largest value of the same seen at any neighbour-list build so far.
+  // Largest overlap (pair: relative to the smaller radius; wall: to the radius) seen at
+  // any neighbour-list build so far.
   double peak_relative_overlap() const { return peak_overlap_; }
   // FNV-1a 64 of the raw state in id order: x, y, vx, vy, theta, omega, the four wall
   // elongations, then every non-zero pair elongation as (partner id, delta), ascending.

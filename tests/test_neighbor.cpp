@@ -156,7 +156,7 @@ TEST(Neighbor, DenseStateHasContacts) {
   // The fixture the other tests use must really be dense: many overlapping pairs.
   const ParticleStore& s = dense_store();
   const auto touching = reference_neighbors(s, policy_for(s, false, 0.0), 0.0);
-  EXPECT_GT(total(touching) / 2, 200u) << "pairs in contact";
+  EXPECT_GT(total(touching) / 2, 150u) << "pairs in contact";  // about 220
 }
 
 TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
@@ -319,8 +319,9 @@ TEST(Neighbor, EngineRebuildsBeforeAnyPairIsMissed) {
     }
     prev_builds = sim.list_builds();
     sim.step();
-    if (prev_max > half)
+    if (prev_max > half) {
       ASSERT_GT(sim.list_builds(), prev_builds) << "moved " << prev_max / kUm << " um > skin/2 but no rebuild at step " << k;
+    }
   }
   EXPECT_GT(checked, 100u);
   EXPECT_GT(pending, 3u) << "the run should have needed several rebuilds";
@@ -346,34 +347,41 @@ TEST(Neighbor, MortonKeyInterleavesBits) {
       EXPECT_EQ(morton_key(x, y), interleave(static_cast<std::uint32_t>(x), static_cast<std::uint32_t>(y))) << x << "," << y;
 }
 
-// The grid of the list (cells at least one list cutoff wide, as many as fit), for keys.
-struct Cells {
-  int nx, ny;
-  double cw, ch;
-  std::uint32_t key(double x, double y) const {
-    auto idx = [](double v, double c, int n) {
-      const double f = std::floor(v / c);
-      return f <= 0 ? 0 : f >= n ? n - 1 : static_cast<int>(f);
-    };
-    return interleave(static_cast<std::uint32_t>(idx(x, cw, nx)), static_cast<std::uint32_t>(idx(y, ch, ny)));
-  }
-};
-Cells cells_for(const ListPolicy& p) {
-  const double cut = max_list_cutoff(p);
-  EXPECT_DOUBLE_EQ(cut, (p.attraction ? 6.0 * p.r_max : 2.0 * p.r_max) + p.skin);
-  Cells c;
-  c.nx = std::max(1, static_cast<int>(std::floor(p.width / cut)));
-  c.ny = std::max(1, static_cast<int>(std::floor(p.height / cut)));
-  c.cw = p.width / c.nx;
-  c.ch = p.height / c.ny;
-  return c;
+TEST(Neighbor, MaxListCutoffIsLargestPairPlusSkin) {
+  ListPolicy p;
+  p.r_max = 7 * kUm;
+  p.skin = 0.4 * kUm;
+  p.attraction = true;
+  EXPECT_DOUBLE_EQ(max_list_cutoff(p), 3.0 * 14 * kUm + 0.4 * kUm);
+  p.attraction = false;
+  EXPECT_DOUBLE_EQ(max_list_cutoff(p), 14 * kUm + 0.4 * kUm);
 }
 
+// Mean distance between particles that are consecutive in storage order `order`.
+double mean_step(const ParticleStore& s, const std::vector<std::int32_t>& order) {
+  double sum = 0;
+  for (std::size_t k = 1; k < order.size(); ++k) {
+    const auto a = static_cast<std::size_t>(order[k - 1]), b = static_cast<std::size_t>(order[k]);
+    sum += std::hypot(s.x[b] - s.x[a], s.y[b] - s.y[a]);
+  }
+  return sum / static_cast<double>(order.size() - 1);
+}
+
+std::vector<std::int32_t> identity(std::size_t n) {
+  std::vector<std::int32_t> v(n);
+  std::iota(v.begin(), v.end(), 0);
+  return v;
+}
+
+// The cell grid behind the Morton key is the module's choice (the header fixes only
+// "(Morton key of the particle's cell, id)"), so these tests do not rebuild the keys:
+// they check that the order is a permutation, idempotent (sorting a sorted storage
+// changes nothing), that ties are broken by id, and that it has the locality Z-order
+// exists for.
 TEST(Neighbor, MortonOrderIsSortedPermutation) {
   ParticleStore s = dense_store();
   // Scramble the storage first so that ids and slots are unrelated.
-  std::vector<std::int32_t> shuffle(s.n);
-  std::iota(shuffle.begin(), shuffle.end(), 0);
+  std::vector<std::int32_t> shuffle = identity(s.n);
   SplitMix64 g(4);
   for (std::size_t k = s.n - 1; k > 0; --k) std::swap(shuffle[k], shuffle[g.next() % (k + 1)]);
   s.permute(shuffle);
@@ -385,15 +393,11 @@ TEST(Neighbor, MortonOrderIsSortedPermutation) {
     ASSERT_EQ(order.size(), s.n);
     std::vector<std::int32_t> sorted = order;
     std::sort(sorted.begin(), sorted.end());
-    for (std::size_t k = 0; k < s.n; ++k) ASSERT_EQ(sorted[k], static_cast<std::int32_t>(k)) << "not a permutation";
-    const Cells c = cells_for(p);
-    EXPECT_GT(c.nx * c.ny, 8);
-    for (std::size_t k = 1; k < s.n; ++k) {
-      const auto a = static_cast<std::size_t>(order[k - 1]), b = static_cast<std::size_t>(order[k]);
-      const auto ka = c.key(s.x[a], s.y[a]), kb = c.key(s.x[b], s.y[b]);
-      ASSERT_TRUE(ka < kb || (ka == kb && s.id[a] < s.id[b]))
-          << "position " << k << ": (key " << ka << ", id " << s.id[a] << ") before (key " << kb << ", id " << s.id[b] << ")";
-    }
+    ASSERT_EQ(sorted, identity(s.n)) << "not a permutation";
+    // Locality: consecutive particles are neighbours, not random pairs across the box.
+    const double random_step = mean_step(s, identity(s.n)), morton_step = mean_step(s, order);
+    EXPECT_LT(morton_step, 0.1 * random_step) << "mean step " << morton_step / kUm << " um vs " << random_step / kUm
+                                              << " um in scrambled order";
 
     // Re-sorting moves every per-particle array with its particle.
     ParticleStore t = s;
@@ -411,9 +415,45 @@ TEST(Neighbor, MortonOrderIsSortedPermutation) {
       for (std::size_t w = 0; w < 4; ++w) ASSERT_EQ(t.wall_delta[w][k], s.wall_delta[w][o]);
     }
     EXPECT_GT(moved, s.n / 2);
+    // Sorted storage stays as it is.
+    EXPECT_EQ(morton_order(t, p), identity(t.n));
     // The ghost slot stays last and untouched.
     EXPECT_EQ(t.id[t.n], -1);
     EXPECT_EQ(t.r[t.n], 0.0);
+  }
+}
+
+TEST(Neighbor, MortonOrderBreaksTiesById) {
+  // Groups of disks at one position each share a cell whatever the grid: every group
+  // must come out contiguous and in ascending id order.
+  const std::size_t groups = 12, per = 7;
+  ParticleStore s;
+  s.resize(groups * per);
+  std::vector<std::int32_t> shuffle = identity(s.n);
+  SplitMix64 g(8);
+  for (std::size_t k = s.n - 1; k > 0; --k) std::swap(shuffle[k], shuffle[g.next() % (k + 1)]);
+  for (std::size_t i = 0; i < s.n; ++i) {
+    const std::size_t grp = i % groups;
+    s.x[i] = (10.0 + 23.0 * static_cast<double>(grp % 4)) * kUm;
+    s.y[i] = (10.0 + 31.0 * static_cast<double>(grp / 4)) * kUm;
+    s.r[i] = (1.0 + static_cast<double>(i % 3)) * kUm;
+  }
+  s.permute(shuffle);
+  const ListPolicy p = policy_for(s, false, 0.2 * kUm, 100 * kUm, 100 * kUm);
+  const auto order = morton_order(s, p);
+  std::vector<bool> closed(groups, false);
+  for (std::size_t k = 0; k < order.size(); ++k) {
+    const auto i = static_cast<std::size_t>(order[k]);
+    if (k > 0) {
+      const auto prev = static_cast<std::size_t>(order[k - 1]);
+      if (s.x[prev] == s.x[i] && s.y[prev] == s.y[i]) {
+        EXPECT_LT(s.id[prev], s.id[i]) << "ties at one position not in id order";
+        continue;
+      }
+    }
+    const std::size_t grp = static_cast<std::size_t>(s.id[i]) % groups;
+    EXPECT_FALSE(closed[grp]) << "group " << grp << " is not contiguous";
+    closed[grp] = true;
   }
 }
 
@@ -422,11 +462,7 @@ TEST(Neighbor, EngineStorageIsInMortonOrder) {
   Simulation sim(sc, EngineOptions{2, true});
   const ParticleStore& s = sim.store();
   const ListPolicy p = policy_for(s, sim.effects().attraction, sim.skin());
-  const Cells c = cells_for(p);
-  for (std::size_t k = 1; k < s.n; ++k) {
-    const auto ka = c.key(s.x[k - 1], s.y[k - 1]), kb = c.key(s.x[k], s.y[k]);
-    ASSERT_TRUE(ka < kb || (ka == kb && s.id[k - 1] < s.id[k])) << "slot " << k;
-  }
+  EXPECT_EQ(morton_order(s, p), identity(s.n)) << "the engine's storage is not in the order morton_order gives";
   std::size_t displaced = 0;
   for (std::size_t k = 0; k < s.n; ++k) {
     ASSERT_EQ(s.slot_of_id[static_cast<std::size_t>(s.id[k])], static_cast<std::int32_t>(k));

@@ -1,0 +1,158 @@
+// End-to-end test of `dempack run`: a short demo run through the real binary, then the
+// files it wrote: the output folder printed on stdout, a readable trajectory.h5 with the
+// expected frames, and a summary.json with every documented key and consistent values.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <regex>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "runtime/driver.hpp"
+#include "runtime/h5md.hpp"
+#include "runtime/scene.hpp"
+
+namespace dempack {
+namespace {
+
+namespace fs = std::filesystem;
+
+std::string slurp(const fs::path& p) {
+  std::ifstream f(p);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+std::string sh_quote(const std::string& s) {
+  std::string q = "'";
+  for (char c : s) {
+    if (c == '\'') q += "'\\''";
+    else q += c;
+  }
+  q += '\'';
+  return q;
+}
+
+class CliRun : public testing::Test {
+ protected:
+  // One run shared by the tests of this suite (it is the expensive part).
+  static void SetUpTestSuite() {
+    base_ = fs::temp_directory_path() / ("dempack-clirun-" + std::to_string(::getpid()));
+    fs::remove_all(base_);
+    fs::create_directories(base_);
+    out_ = base_ / "demo run";  // a space in the path: the CLI must not split it
+    std::string cmd = "cd " + sh_quote(DEMPACK_SOURCE_DIR) + " && " + sh_quote(DEMPACK_BINARY) +
+                      " run scenes/demo.toml --set particles.count=200 --set run.stop=duration"
+                      " --set 'run.duration=2 ms' --threads 2 --out " +
+                      sh_quote(out_.string()) + " --quiet >" + sh_quote((base_ / "stdout").string()) + " 2>" +
+                      sh_quote((base_ / "stderr").string());
+    const int raw = std::system(cmd.c_str());
+    status_ = WIFEXITED(raw) ? WEXITSTATUS(raw) : -1;
+    stdout_ = slurp(base_ / "stdout");
+    stderr_ = slurp(base_ / "stderr");
+  }
+  static void TearDownTestSuite() { fs::remove_all(base_); }
+
+  static nlohmann::json summary() { return nlohmann::json::parse(slurp(out_ / "summary.json")); }
+
+  static inline fs::path base_, out_;
+  static inline int status_ = -1;
+  static inline std::string stdout_, stderr_;
+};
+
+TEST_F(CliRun, ExitsZeroAndPrintsTheFolder) {
+  EXPECT_EQ(status_, 0) << stderr_;
+  EXPECT_EQ(stdout_, out_.string() + "\n") << "stdout should be exactly the output folder";
+  EXPECT_TRUE(fs::is_directory(out_));
+  // --quiet: no progress lines.
+  EXPECT_EQ(stderr_.find("progress"), std::string::npos) << stderr_;
+}
+
+TEST_F(CliRun, TrajectoryIsReadable) {
+  ASSERT_EQ(status_, 0) << stderr_;
+  const std::string path = (out_ / "trajectory.h5").string();
+  ASSERT_TRUE(fs::exists(path));
+  const TrajectoryInfo info = read_trajectory_info(path);
+  EXPECT_EQ(info.n_particles, 200u);
+  // demo.toml writes a frame every 2 ms: the initial frame and the one at 2 ms.
+  ASSERT_EQ(info.n_frames, 2u);
+  ASSERT_EQ(info.times.size(), 2u);
+  EXPECT_EQ(info.times[0], 0.0);
+  EXPECT_NEAR(info.times[1], 2e-3, 1e-12);
+  EXPECT_DOUBLE_EQ(info.width, 150e-6);
+  EXPECT_DOUBLE_EQ(info.height, 250e-6);
+  const Frame first = read_frame(path, 0), last = read_frame(path, -1);
+  EXPECT_EQ(first.step, 0);
+  EXPECT_EQ(last.step, 2000);
+  ASSERT_EQ(last.x.size(), 200u);
+  for (std::size_t k = 0; k < 200; ++k) {
+    EXPECT_EQ(last.id[k], static_cast<std::int64_t>(k));
+    EXPECT_EQ(first.vx[k], 0.0);  // SPEC 8: at rest initially
+    EXPECT_GE(first.radius[k], 1e-6);
+    EXPECT_LE(first.radius[k], 3e-6);
+    EXPECT_EQ(first.radius[k], last.radius[k]);
+    EXPECT_TRUE(std::isfinite(last.x[k]) && std::isfinite(last.y[k]));
+  }
+  // Gravity acted for 2 ms (free fall: about 20 um): almost every disk moved down; only
+  // the few placed at or near the floor can have been stopped or pushed up.
+  std::size_t fell = 0;
+  for (std::size_t k = 0; k < 200; ++k) fell += last.y[k] < first.y[k];
+  EXPECT_GT(fell, 180u);
+  std::vector<double> t, ek;
+  ASSERT_TRUE(read_observable(path, "kinetic_energy", t, ek));
+  EXPECT_GE(ek.size(), 2u);
+  EXPECT_EQ(ek.front(), 0.0);
+  EXPECT_GT(ek.back(), 0.0);
+}
+
+TEST_F(CliRun, SummaryHasEveryKey) {
+  ASSERT_EQ(status_, 0) << stderr_;
+  const nlohmann::json j = summary();
+  for (const char* key : {"scene", "seed", "threads", "deterministic", "n_particles", "steps", "dt_s",
+                          "simulated_time_s", "wall_time_s", "particle_steps_per_s", "packing_density",
+                          "coordination_number", "kinetic_energy_J", "state_hash"})
+    EXPECT_TRUE(j.contains(key)) << "summary.json lacks " << key;
+  EXPECT_EQ(j["scene"], "demo");
+  EXPECT_EQ(j["seed"], 0);
+  EXPECT_EQ(j["threads"], 2);
+  EXPECT_EQ(j["deterministic"], false);
+  EXPECT_EQ(j["n_particles"], 200);
+  EXPECT_TRUE(std::regex_match(j["state_hash"].get<std::string>(), std::regex("[0-9a-f]{16}"))) << j["state_hash"];
+}
+
+TEST_F(CliRun, SummaryValuesAreConsistent) {
+  ASSERT_EQ(status_, 0) << stderr_;
+  const nlohmann::json j = summary();
+  const double dt = j["dt_s"].get<double>();
+  EXPECT_DOUBLE_EQ(dt, 1e-6);
+  EXPECT_EQ(j["steps"].get<std::int64_t>(), std::llround(2e-3 / dt)) << "steps == duration / dt";
+  EXPECT_NEAR(j["simulated_time_s"].get<double>(), 2e-3, 1e-12);
+  EXPECT_GT(j["wall_time_s"].get<double>(), 0.0);
+  EXPECT_GT(j["particle_steps_per_s"].get<double>(), 0.0);
+  const double pd = j["packing_density"].get<double>();
+  EXPECT_GT(pd, 0.0);
+  EXPECT_LT(pd, 0.9069);  // below the densest packing of disks
+  EXPECT_GE(j["coordination_number"].get<double>(), 0.0);
+  EXPECT_GT(j["kinetic_energy_J"].get<double>(), 0.0);  // falling for 2 ms
+
+  // The summary's hash is the engine's: the same scene run in-process gives it.
+  const SceneConfig sc = load_scene(std::string(DEMPACK_SOURCE_DIR) + "/scenes/demo.toml",
+                                    {"particles.count=200", "run.stop=duration", "run.duration=2 ms"});
+  Simulation sim(sc, EngineOptions{1, false});
+  sim.run_steps(2000);
+  EXPECT_EQ(j["state_hash"].get<std::string>(), hash_hex(sim.state_hash()));
+  const auto [et, er] = sim.kinetic_energy();
+  EXPECT_DOUBLE_EQ(j["kinetic_energy_J"].get<double>(), et + er);
+}
+
+}  // namespace
+}  // namespace dempack
