@@ -6,7 +6,10 @@
 #include <vector>
 
 #include "dempack_build_info.hpp"
+#include "analysis/analyze.hpp"
 #include "runtime/check.hpp"
+#include "runtime/ensemble.hpp"
+#include "runtime/study.hpp"
 #include "runtime/driver.hpp"
 #include "runtime/scene.hpp"
 
@@ -57,7 +60,55 @@ int main(int argc, char** argv) {
   auto* check = app.add_subcommand("check", "print the derived numbers of a scene; exit 3 if it would be refused");
   add_scene_args(check, check_args);
 
+  AnalyzeOptions an;
+  auto* analyze = app.add_subcommand("analyze", "compute RDFs, spectra, per-class z and dE_k/dt of a run (RUN_DIR/analysis.*)");
+  analyze->add_option("run_dir", an.run_dir, "folder written by `dempack run`")->required();
+  analyze->add_option("--frame", an.frame, "trajectory frame for the final-packing analyses (negative: from the end)");
+  analyze->add_option("--margin", an.margin_m, "inner-box margin in m (default: the run's)");
+
+  std::string plot_dir;
+  auto* plot = app.add_subcommand("plot", "write PNG figures of a run or an ensemble folder (matplotlib)");
+  plot->add_option("dir", plot_dir, "RUN_DIR or ENSEMBLE_DIR")->required();
+
+  std::string snap_dir;
+  double snap_time = -1;
+  std::string snap_out;
+  auto* snapshot = app.add_subcommand("snapshot", "render the packing at a sampled time (disks, angles, top line, inner box)");
+  snapshot->add_option("run_dir", snap_dir, "folder written by `dempack run`")->required();
+  snapshot->add_option("--time", snap_time, "time in s (nearest frame; default: last)");
+  snapshot->add_option("--out", snap_out, "PNG path (default: RUN_DIR/figures/snapshot_<t>.png)");
+
+  EnsembleOptions ens;
+  std::string seeds_text = "0-9";
+  std::string shard_text;
+  auto* ensemble = app.add_subcommand("ensemble", "run independent seeds of a scene and aggregate (mean, standard error)");
+  ensemble->add_option("scene", ens.scene_path, "scene file")->required();
+  ensemble->add_option("--seeds", seeds_text, "seed list, e.g. 0-9 or 0,3,5-7");
+  ensemble->add_option("--jobs", ens.jobs, "concurrent runs (default: number of cores)");
+  ensemble->add_option("--out", ens.out_dir, "ensemble folder (default: out/ensemble-<scene>)");
+  ensemble->add_option("--shard", shard_text, "K/N: run only every N-th seed starting at the K-th (0-based)");
+  ensemble->add_option("--set", ens.sets, "scene override for every seed (repeatable)");
+  ensemble->add_flag("--deterministic", ens.deterministic, "run every seed in deterministic mode");
+  ensemble->add_flag("--quiet", ens.quiet, "no progress output");
+  std::vector<std::string> merge_dirs;
+  std::string merge_out;
+  auto* merge = ensemble->add_subcommand("merge", "aggregate the seeds of several ensemble folders (shards)");
+  merge->add_option("dirs", merge_dirs, "ensemble folders")->required();
+  merge->add_option("--out", merge_out, "merged folder (default: the first folder)");
+  ensemble->require_subcommand(0, 1);
+  // `ensemble merge DIR...` has no scene: the positional is only required without `merge`.
+  ensemble->get_option("scene")->required(false);
+
+  StudyOptions st;
+  auto* study = app.add_subcommand("study", "run a whole study and write its report");
+  study->add_option("name", st.name, "study name (paper)")->required();
+  study->add_flag("--quick", st.quick, "small scenes: the same pipeline in a minute or two");
+  study->add_option("--out", st.out_dir, "study folder (default: out/study-<name>[-quick])");
+  study->add_option("--jobs", st.jobs, "concurrent runs (default: number of cores)");
+  study->add_flag("--yes", st.yes, "do not ask before a long study");
+
   CLI11_PARSE(app, argc, argv);
+  const std::string self = argv[0];
 
   try {
     if (*run) {
@@ -71,6 +122,26 @@ int main(int argc, char** argv) {
       const CheckReport r = check_scene(sc);
       std::cout << format_check(sc, r);
       return r.ok() ? kExitOk : kExitCheckRefused;
+    }
+    if (*analyze) return analyze_run(an);
+    if (*plot) return run_plot_script("dempack_plot.py", {plot_dir});
+    if (*snapshot) {
+      std::vector<std::string> a = {snap_dir};
+      if (snap_time >= 0) a.insert(a.end(), {"--time", std::to_string(snap_time)});
+      if (!snap_out.empty()) a.insert(a.end(), {"--out", snap_out});
+      return run_plot_script("dempack_snapshot.py", a);
+    }
+    if (*ensemble) {
+      ens.dempack_binary = self;
+      if (*merge) return merge_ensembles(merge_dirs, merge_out);
+      if (ens.scene_path.empty()) throw SceneError("ensemble: a scene file is required (or `ensemble merge DIR...`)");
+      ens.seeds = parse_seed_list(seeds_text);
+      if (!shard_text.empty()) parse_shard(shard_text, ens.shard_k, ens.shard_n);
+      return run_ensemble(ens);
+    }
+    if (*study) {
+      st.dempack_binary = self;
+      return run_study(st);
     }
   } catch (const SceneError& e) {
     std::cerr << "dempack: " << e.what() << '\n';

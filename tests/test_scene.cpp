@@ -1,5 +1,6 @@
 // Tests of the scene reader: unit parsing, the shipped scenes, includes, overrides,
 // every validation rule (each message must name the key) and the particle CSV reader.
+#include <cctype>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -516,6 +517,8 @@ struct RangeCase {
   std::string key;
 };
 
+void PrintTo(const RangeCase& c, std::ostream* os) { *os << c.key; }
+
 class RangeValidation : public testing::TestWithParam<RangeCase> {};
 
 TEST_P(RangeValidation, MessageNamesKey) {
@@ -569,7 +572,14 @@ INSTANTIATE_TEST_SUITE_P(
         RangeCase{P + "[output]\nobservables_interval = \"-1 ms\"\n", "output.observables_interval"},
         RangeCase{P + "[neighbor]\nskin = \"-1 um\"\n", "neighbor.skin"},
         RangeCase{P + "[neighbor]\nsort_every = 0\n", "neighbor.sort_every"},
-        RangeCase{P + "[analysis]\ninner_margin = \"-1 um\"\n", "analysis.inner_margin"}));
+        RangeCase{P + "[analysis]\ninner_margin = \"-1 um\"\n", "analysis.inner_margin"},
+        RangeCase{P + "[run]\nmax_overlap_fraction = 0.5\n", "run.max_overlap_fraction"}),
+    // Readable test names: the index and the key the message must name.
+    [](const testing::TestParamInfo<RangeCase>& info) {
+      std::string name = std::to_string(info.index) + "_";
+      for (char c : info.param.key.substr(0, info.param.key.find(' '))) name += std::isalnum(static_cast<unsigned char>(c)) ? c : '_';
+      return name;
+    });
 
 TEST(Validation, BoxTooSmall) {
   // 10000 disks of 2 um need 125664 um^2, the 300 x 400 um box allows 108828 um^2.
