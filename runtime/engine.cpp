@@ -271,7 +271,7 @@ void Simulation::check_overlaps() {
   // Bound: in the initial state an overlap deeper than the smaller radius (the smaller
   // centre inside the larger disk) is refused as invalid input (VALIDATION 10). During
   // the run, impacts legitimately go deep (SPEC 7), so the bound is the scene's
-  // run.max_overlap_fraction (default 1.5), still well before two centres can pass each
+  // run.max_overlap_fraction (default 1.9), still before two centres can pass each
   // other. Coincident centres are always refused: the contact normal is undefined.
   const ParticleStore& s = store_;
   const double bound = steps_ == 0 ? 1.0 : scene_.max_overlap_fraction;

@@ -87,10 +87,12 @@ struct SceneConfig {
   double settle_fraction = 0.01;  // stop when E_k < fraction * peak, after the peak
   double settle_max_time = 200e-3;  // s, time cap of the settled rule
   double settle_check_interval = 1e-4;  // s, how often E_k is checked
-  // Guard: a pair overlap beyond this fraction of the smaller radius stops the run
-  // (checked at every neighbour-list build). 1.5 leaves room for the deep impact overlaps
-  // of the paper scenes (SPEC 7) while stopping well before two centres can pass.
-  double max_overlap_fraction = 1.5;
+  // Guard: a pair overlap beyond this fraction of the smaller radius (or a wall overlap
+  // beyond this fraction of the radius) stops the run; checked at every neighbour-list
+  // build. The paper scenes reach about 1.45 in their impacts (SPEC 7: 1 um disks hit by
+  // 7 um ones); 1.9 leaves room for that and stops while two equal centres are still
+  // 0.1 R apart, before the contact normal degenerates.
+  double max_overlap_fraction = 1.9;
 
   // [output]
   double trajectory_interval = 1e-3;   // s between trajectory frames; 0 = first and last only

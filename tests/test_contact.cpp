@@ -1,0 +1,866 @@
+// Contact-level verification of the force laws (VALIDATION.md cases 1, 2, 5, 6, plus
+// friction): each test sets up a tiny hand-made state, runs the real engine or calls
+// the stateless laws, and compares with the closed-form result of the linear
+// spring-dashpot / Coulomb / Lennard-Jones model of SPEC.md. Tolerances are stated next
+// to each assertion together with the reason for their size.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <map>
+#include <numbers>
+#include <random>
+#include <utility>
+#include <vector>
+
+#include "kernels/force_law.hpp"
+#include "kernels/pair_kernel.hpp"
+#include "runtime/check.hpp"
+#include "runtime/engine.hpp"
+#include "runtime/scene.hpp"
+
+namespace dempack {
+namespace {
+
+constexpr double kPi = std::numbers::pi;
+constexpr double kU = std::numeric_limits<double>::epsilon() / 2;  // unit round-off
+
+// A scene with every effect switched off and no walls: tests switch on what they need.
+SceneConfig bare_scene() {
+  SceneConfig sc;
+  sc.name = "test";
+  sc.width = 2e-4;
+  sc.height = 2e-4;
+  sc.walls = {false, false, false, false};
+  sc.effects.gravity = false;
+  sc.effects.normal_damping = false;
+  sc.effects.friction = false;
+  sc.effects.rotation = false;
+  sc.effects.attraction = false;
+  sc.effects.background_friction = false;
+  sc.epsilon_min = 0.0;
+  sc.stop = StopRule::Duration;
+  sc.trajectory_interval = 0;
+  sc.observables_interval = 0;
+  return sc;
+}
+
+void set_particles(SceneConfig& sc, const std::vector<ParticleInit>& p) {
+  sc.explicit_particles = p;
+  sc.count = static_cast<int>(p.size());
+  double rmin = p.front().r, rmax = p.front().r;
+  for (const auto& q : p) {
+    rmin = std::min(rmin, q.r);
+    rmax = std::max(rmax, q.r);
+  }
+  sc.radius_min = rmin;
+  sc.radius_max = rmax;
+}
+
+EngineOptions one_thread() {
+  EngineOptions o;
+  o.threads = 1;
+  return o;
+}
+
+bool same_bits(double a, double b) { return std::memcmp(&a, &b, sizeof(double)) == 0; }
+
+// ---------------------------------------------------------------------------------
+// Normal impacts (cases 1 and 2)
+// ---------------------------------------------------------------------------------
+
+struct Impact {
+  double v_app = 0, v_sep = 0;      // normal relative speed before / after (both > 0)
+  double max_overlap = 0;           // largest overlap seen at a force evaluation
+  double max_force = 0;             // largest |normal force| seen (engine's pair force for pairs)
+  int contact_steps = 0;            // force evaluations with overlap > 0
+  double max_momentum_error = 0;    // |p - p0| / (sum m |v|), pairs only
+  bool separated = false;
+};
+
+// Two disks (radii r1, r2) approaching head-on along the unit vector (cos a, sin a) with
+// normal relative speed vrel, plus a common drift so that the total momentum is non-zero.
+// `phase` in [0, 1) sets where between two force evaluations the contact begins: the
+// discretization error of an impact depends on it (it changes sign with it), so
+// convergence is judged on the worst case over several phases.
+Impact pair_impact(SceneConfig sc, double r1, double r2, double vrel, double dt, double phase = 0.37) {
+  sc.dt = dt;
+  const double a = 0.3;  // oblique line: exercises both components of the geometry
+  const double nx = std::cos(a), ny = std::sin(a);
+  const double gap = (3.0 + phase) * vrel * dt;  // a few steps of free flight before contact
+  const double cx = 1e-4, cy = 1e-4;
+  const double d0 = r1 + r2 + gap;
+  // v1 - v2 = vrel n (approach), centre-of-mass drift 0.2 vrel along n and 0.1 vrel along t.
+  const double m1 = sc.mass_of(r1), m2 = sc.mass_of(r2);
+  const double f1 = m2 / (m1 + m2), f2 = m1 / (m1 + m2);
+  const double dvx = 0.2 * vrel * nx - 0.1 * vrel * ny, dvy = 0.2 * vrel * ny + 0.1 * vrel * nx;
+  ParticleInit p1{cx - f2 * d0 * nx, cy - f2 * d0 * ny, r1, f1 * vrel * nx + dvx, f1 * vrel * ny + dvy, 0, 0};
+  ParticleInit p2{cx + f1 * d0 * nx, cy + f1 * d0 * ny, r2, -f2 * vrel * nx + dvx, -f2 * vrel * ny + dvy, 0, 0};
+  set_particles(sc, {p1, p2});
+  Simulation sim(sc, sc.explicit_particles, one_thread());
+
+  auto state = [&](int id) {
+    const auto& s = sim.store();
+    return static_cast<std::size_t>(s.slot_of_id[static_cast<std::size_t>(id)]);
+  };
+  auto normal_rel_speed = [&] {
+    const auto& s = sim.store();
+    const auto i = state(0), j = state(1);
+    return (s.vx[i] - s.vx[j]) * nx + (s.vy[i] - s.vy[j]) * ny;
+  };
+  auto momentum = [&] {
+    const auto& s = sim.store();
+    const auto i = state(0), j = state(1);
+    return std::pair{s.m[i] * s.vx[i] + s.m[j] * s.vx[j], s.m[i] * s.vy[i] + s.m[j] * s.vy[j]};
+  };
+  Impact out;
+  out.v_app = normal_rel_speed();
+  const auto p0 = momentum();
+  const double pscale = m1 * std::hypot(p1.vx, p1.vy) + m2 * std::hypot(p2.vx, p2.vy);
+  const double omega0 = std::sqrt(sc.kn * (m1 + m2) / (m1 * m2));
+  const auto max_steps = static_cast<int>((gap / vrel + 3.0 * kPi / omega0) / dt) + 20;
+  bool touched = false;
+  int apart_after_touch = 0;
+  for (int k = 0; k < max_steps && apart_after_touch < 3; ++k) {
+    const auto& s = sim.store();
+    const auto i = state(0), j = state(1);
+    const double xi = s.r[i] + s.r[j] - std::hypot(s.x[j] - s.x[i], s.y[j] - s.y[i]);  // at the next evaluation
+    sim.step();
+    if (xi > 0) {
+      touched = true;
+      ++out.contact_steps;
+      out.max_overlap = std::max(out.max_overlap, xi);
+    } else if (touched) {
+      ++apart_after_touch;
+    }
+    const auto& t = sim.store();
+    const auto ii = state(0);
+    out.max_force = std::max(out.max_force, std::hypot(t.fx[ii], t.fy[ii]));
+    const auto p = momentum();
+    out.max_momentum_error = std::max(out.max_momentum_error, std::hypot(p.first - p0.first, p.second - p0.second) / pscale);
+  }
+  out.separated = apart_after_touch >= 3;
+  out.v_sep = -normal_rel_speed();
+  return out;
+}
+
+// One disk of radius r moving towards the floor (bottom wall only) with speed v.
+Impact wall_impact(SceneConfig sc, double r, double v, double dt, double phase = 0.71) {
+  sc.dt = dt;
+  sc.walls = {false, false, true, false};
+  const double gap = (2.0 + phase) * v * dt;
+  ParticleInit p{1e-4, r + gap, r, 0.0, -v, 0, 0};
+  set_particles(sc, {p});
+  Simulation sim(sc, sc.explicit_particles, one_thread());
+  const double m = sc.mass_of(r);
+  const double omega0 = std::sqrt(sc.kn / m);
+  Impact out;
+  out.v_app = v;
+  const auto max_steps = static_cast<int>((gap / v + 3.0 * kPi / omega0) / dt) + 20;
+  bool touched = false;
+  int apart_after_touch = 0;
+  for (int k = 0; k < max_steps && apart_after_touch < 3; ++k) {
+    const double xi = r - sim.store().y[0];
+    // Undamped wall force is kn * xi exactly (the engine does not store wall forces).
+    if (xi > 0) {
+      touched = true;
+      ++out.contact_steps;
+      out.max_overlap = std::max(out.max_overlap, xi);
+      out.max_force = std::max(out.max_force, sc.kn * xi);
+    } else if (touched) {
+      ++apart_after_touch;
+    }
+    sim.step();
+  }
+  out.separated = apart_after_touch >= 3;
+  out.v_sep = sim.store().vy[0];
+  return out;
+}
+
+// The discretization error of one impact depends on where the contact begins and ends
+// between two force evaluations, and changes sign with it. To see the systematic error
+// and its convergence, every check takes the worst case over a grid of such phases: the
+// fractional part of t_c/dt (dt = t_c / (N + j/8), j = 0..7, N = round(omega_0 t_c /
+// omega_dt)) and the entry phase (0, 1/4, 1/2, 3/4 of a step).
+struct Worst {
+  double e = 0, overlap = 0, force = 0, duration = 0, momentum = 0;  // duration in steps
+};
+
+Worst worst_impact(const SceneConfig& sc, bool wall, double r1, double r2, double v, double omega_dt,
+                   double e_expected) {
+  const double m1 = sc.mass_of(r1), m2 = sc.mass_of(r2);
+  const double meff = wall ? m1 : m1 * m2 / (m1 + m2);
+  const double omega0 = std::sqrt(sc.kn / meff);
+  double zeta = 0.0;
+  if (sc.effects.normal_damping)
+    zeta = sc.damping_input == DampingInput::Restitution ? zeta_from_restitution(sc.restitution)
+                                                         : sc.gamma_n / (2.0 * std::sqrt(meff * sc.kn));
+  const double tc = kPi / (omega0 * std::sqrt(1.0 - zeta * zeta));
+  const double n = std::round(tc * omega0 / omega_dt);
+  Worst w;
+  for (int j = 0; j < 8; ++j)
+    for (double ph : {0.0, 0.25, 0.5, 0.75}) {
+      const double dt = tc / (n + j / 8.0);
+      const Impact im = wall ? wall_impact(sc, r1, v, dt, ph) : pair_impact(sc, r1, r2, v, dt, ph);
+      EXPECT_TRUE(im.separated);
+      w.e = std::max(w.e, std::fabs(im.v_sep / im.v_app - e_expected));
+      w.overlap = std::max(w.overlap, std::fabs(im.max_overlap / (v / omega0) - 1.0));
+      w.force = std::max(w.force, std::fabs(im.max_force / (v * std::sqrt(sc.kn * meff)) - 1.0));
+      w.duration = std::max(w.duration, std::fabs(im.contact_steps * dt - tc) / dt);
+      w.momentum = std::max(w.momentum, im.max_momentum_error);
+    }
+  return w;
+}
+
+// Undamped, frictionless head-on impact of two equal disks: e = 1, peak force
+// v sqrt(kn m_eff), peak overlap v/omega_0, duration pi/omega_0, momentum to round-off.
+TEST(ContactImpact, EqualDisksUndamped) {
+  SceneConfig sc = bare_scene();
+  const double r = 2e-6, v = 0.01;
+  Worst w[2];
+  int k = 0;
+  for (double wdt : {0.08, 0.02}) {
+    w[k] = worst_impact(sc, false, r, r, v, wdt, 1.0);
+    // Leapfrog is symplectic but the contact force has a kink at xi = 0: entering and
+    // leaving between two evaluations costs O((omega dt)^2) of energy (measured worst
+    // 0.12 (omega dt)^2).
+    EXPECT_LT(w[k].e, 0.2 * wdt * wdt) << "omega0 dt = " << wdt;
+    // Peaks are sampled at force evaluations: the sampled maximum of a sine misses the
+    // true one by up to 1 - cos(omega dt / 2) ~ (omega dt)^2/8, and leapfrog changes the
+    // amplitude by O((omega dt)^2) too.
+    EXPECT_LT(w[k].overlap, 0.3 * wdt * wdt);
+    EXPECT_LT(w[k].force, 0.3 * wdt * wdt);
+    // Duration: counted in whole steps (evaluations with xi > 0), so within 1.5 steps.
+    EXPECT_LT(w[k].duration, 1.5);
+    // Equal masses and exactly antisymmetric pair forces: each step adds +a dt and -a dt
+    // to the two velocities, so only the rounding of those additions remains (~1e-16
+    // per step, a few hundred steps).
+    EXPECT_LT(w[k].momentum, 1e-14);
+    ++k;
+  }
+  // Second order: the worst restitution error drops 16x from omega dt = 0.08 to 0.02.
+  EXPECT_LT(w[1].e, 0.1 * w[0].e);
+}
+
+TEST(ContactImpact, DiskOnWallUndamped) {
+  SceneConfig sc = bare_scene();
+  const double r = 1.5e-6, v = 0.01;  // wall: m_eff = m
+  Worst w[2];
+  int k = 0;
+  for (double wdt : {0.08, 0.02}) {
+    w[k] = worst_impact(sc, true, r, r, v, wdt, 1.0);
+    // Same reasons and budgets as for the pair.
+    EXPECT_LT(w[k].e, 0.2 * wdt * wdt) << "omega0 dt = " << wdt;
+    EXPECT_LT(w[k].overlap, 0.3 * wdt * wdt);
+    EXPECT_LT(w[k].force, 0.3 * wdt * wdt);
+    EXPECT_LT(w[k].duration, 1.5);
+    ++k;
+  }
+  EXPECT_LT(w[1].e, 0.1 * w[0].e);
+}
+
+// Restitution mode: gamma_n = 2 zeta sqrt(m_eff kn) per pair, no force clamp, so the
+// continuous model gives exactly e (the contact ends when the overlap returns to zero,
+// at t = pi/omega_d). Unequal disks (1 and 2 um) exercise m_eff.
+TEST(ContactRestitution, SweepConvergesToTarget) {
+  const double r1 = 1e-6, r2 = 2e-6, v = 0.01;
+  for (double e_target : {0.1, 0.3, 0.5, 0.7, 0.9}) {
+    SceneConfig sc = bare_scene();
+    sc.effects.normal_damping = true;
+    sc.damping_input = DampingInput::Restitution;
+    sc.restitution = e_target;
+    double err[2];
+    int k = 0;
+    for (double wdt : {0.04, 0.01}) {
+      const Worst w = worst_impact(sc, false, r1, r2, v, wdt, e_target);
+      // The dashpot sees the half-step velocity v(t - dt/2), and near the end of the
+      // contact it pulls for a whole step: first order in omega dt (measured worst
+      // 0.06 .. 0.27 omega dt across the sweep).
+      EXPECT_LT(w.e, 0.35 * wdt) << "e = " << e_target << ", omega0 dt = " << wdt;
+      // Contact time pi/omega_d counted in whole steps; the first-order lag of the
+      // dashpot shifts the end by a fraction of a step: within two steps.
+      EXPECT_LT(w.duration, 2.0) << "e = " << e_target;
+      // Momentum: unequal masses, so the two velocity updates round differently, still
+      // at the 1e-16-per-step level.
+      EXPECT_LT(w.momentum, 1e-14);
+      err[k++] = w.e;
+    }
+    // Convergence: first order, so the worst error at dt/4 is about 4x smaller.
+    EXPECT_LT(err[1], 0.35 * err[0]) << "e = " << e_target << ": " << err[0] << " -> " << err[1];
+  }
+}
+
+TEST(ContactRestitution, DiskOnWallRestitutionMode) {
+  const double r = 2e-6, v = 0.01;  // wall: m_eff = m
+  for (double e_target : {0.3, 0.7}) {
+    SceneConfig sc = bare_scene();
+    sc.effects.normal_damping = true;
+    sc.damping_input = DampingInput::Restitution;
+    sc.restitution = e_target;
+    double err[2];
+    int k = 0;
+    for (double wdt : {0.04, 0.01}) {
+      const Worst w = worst_impact(sc, true, r, r, v, wdt, e_target);
+      EXPECT_LT(w.e, 0.35 * wdt) << "e = " << e_target;  // first order, as for pairs
+      EXPECT_LT(w.duration, 2.0);
+      err[k++] = w.e;
+    }
+    EXPECT_LT(err[1], 0.35 * err[0]);
+  }
+}
+
+// Gamma mode: a fixed gamma_n; the expected restitution follows from the pair's zeta.
+TEST(ContactRestitution, GammaModeMatchesZetaFormula) {
+  const double r1 = 2e-6, r2 = 3e-6, v = 0.01;
+  SceneConfig sc = bare_scene();
+  sc.effects.normal_damping = true;
+  sc.damping_input = DampingInput::Gamma;
+  const double m1 = sc.mass_of(r1), m2 = sc.mass_of(r2), meff = m1 * m2 / (m1 + m2);
+  for (double zeta_set : {0.05, 0.3}) {
+    sc.gamma_n = 2.0 * zeta_set * std::sqrt(meff * sc.kn);
+    const double e_expected = restitution_from_zeta(sc.gamma_n / (2.0 * std::sqrt(meff * sc.kn)));
+    double err[2];
+    int k = 0;
+    for (double wdt : {0.04, 0.01}) {
+      const Worst w = worst_impact(sc, false, r1, r2, v, wdt, e_expected);
+      EXPECT_LT(w.e, 0.35 * wdt) << "zeta = " << zeta_set;  // first order, as above
+      EXPECT_LT(w.duration, 2.0);                           // t_c = pi/omega_d, whole steps
+      err[k++] = w.e;
+    }
+    EXPECT_LT(err[1], 0.35 * err[0]) << "zeta = " << zeta_set;
+  }
+  // The paper's gamma_n = 15 kg/s on two 2 um disks (m_eff = 8 kg): zeta = 8.4e-6,
+  // e = 0.99997 (SPEC 7: negligible); the simulated impact agrees within a
+  // near-undamped budget.
+  sc.gamma_n = 15.0;
+  const double mm = sc.mass_of(2e-6) / 2;
+  const double e_paper = restitution_from_zeta(15.0 / (2 * std::sqrt(mm * sc.kn)));
+  EXPECT_NEAR(e_paper, 0.99997, 1e-5);
+  const Worst w = worst_impact(sc, false, 2e-6, 2e-6, v, 0.04, e_paper);
+  // Undamped-like second-order budget; the dashpot lag scales with zeta (~1e-7 here).
+  EXPECT_LT(w.e, 0.2 * 0.04 * 0.04 + 1e-6);
+  EXPECT_LT(w.duration, 1.5);
+  // restitution_from_zeta and zeta_from_restitution are inverse (no-clamp formula).
+  EXPECT_NEAR(restitution_from_zeta(zeta_from_restitution(0.37)), 0.37, 1e-14);
+}
+
+// ---------------------------------------------------------------------------------
+// Pair law table (case 5)
+// ---------------------------------------------------------------------------------
+
+// Independent evaluation of SPEC 4 (written from the formula, not from the engine).
+double lj_phi(double eps, double rsum, double d) {
+  const double sigma = rsum / std::pow(2.0, 1.0 / 6.0);
+  const double q = sigma / d;
+  return 4.0 * eps * (std::pow(q, 12) - std::pow(q, 6));
+}
+double lj_force(double eps, double rsum, double d) {  // along n, positive towards j
+  const double sigma = rsum / std::pow(2.0, 1.0 / 6.0);
+  const double q = sigma / d;
+  return 24.0 * eps / sigma * (std::pow(q, 7) - 2.0 * std::pow(q, 13));
+}
+
+struct LawTable {
+  double rsum, eps, fpeak;
+  std::vector<double> d;
+};
+
+LawTable law_table() {
+  LawTable t;
+  const double ri = 1e-6, rj = 3e-6;
+  t.rsum = ri + rj;
+  t.eps = 10e-6;
+  for (int k = 0; k <= 2400; ++k) t.d.push_back(t.rsum * (0.9 + k * (3.3 - 0.9) / 2400.0));
+  t.fpeak = 0;
+  for (double d : t.d)
+    if (d > t.rsum && d < 3 * t.rsum) t.fpeak = std::max(t.fpeak, std::fabs(lj_force(t.eps, t.rsum, d)));
+  return t;
+}
+
+TEST(ContactPairLaw, AttractionTable) {
+  const LawTable t = law_table();
+  const double eps = t.eps, rsum = t.rsum;
+  for (double d : t.d) {
+    const auto law = kernels::attraction_law(eps, rsum, d);
+    if (d <= rsum || d >= 3.0 * rsum) {
+      // Outside (R_i + R_j, 3 (R_i + R_j)) the attraction does not act at all.
+      EXPECT_EQ(law.force, 0.0) << "d/rsum = " << d / rsum;
+      EXPECT_EQ(law.phi, 0.0) << "d/rsum = " << d / rsum;
+      continue;
+    }
+    // Matches the formula of SPEC 4 (pow-based, another operation order): a few ulps of
+    // the terms, measured against the peak force because (sigma/d)^7 - 2 (sigma/d)^13
+    // cancels near contact.
+    EXPECT_NEAR(law.force, lj_force(eps, rsum, d), 1e-13 * t.fpeak) << "d/rsum = " << d / rsum;
+    EXPECT_NEAR(law.phi, lj_phi(eps, rsum, d), 1e-13 * eps);
+    // Attractive (towards j) everywhere in range; potential never below its minimum -eps.
+    EXPECT_GT(law.force, 0.0);
+    EXPECT_GE(law.phi, -eps * (1 + 1e-14));
+    EXPECT_LT(law.phi, 0.0);
+    // F = dPhi/dd by central differences, h = 1e-5 (R_i + R_j): truncation h^2 Phi'''/6 ~
+    // 1e-9 of the peak, cancellation eps_mach Phi / h ~ 1e-11; 1e-7 of the peak is safe.
+    const double h = 1e-5 * rsum;
+    if (d - h > rsum && d + h < 3.0 * rsum) {
+      const double dphi = (kernels::attraction_law(eps, rsum, d + h).phi - kernels::attraction_law(eps, rsum, d - h).phi) / (2 * h);
+      EXPECT_NEAR(law.force, dphi, 1e-7 * t.fpeak) << "d/rsum = " << d / rsum;
+    }
+  }
+  // Exactly zero at contact, and the minimum -eps is reached as d -> R_i + R_j from above
+  // (Phi is quadratic there: an offset of 1e-9 rsum changes it by ~1e-16 eps).
+  EXPECT_EQ(kernels::attraction_law(eps, rsum, rsum).force, 0.0);
+  const auto near = kernels::attraction_law(eps, rsum, rsum * (1 + 1e-9));
+  EXPECT_NEAR(near.phi, -eps, 1e-12 * eps);
+  EXPECT_LT(std::fabs(near.force), 1e-6 * t.fpeak);  // F ~ 72 eps/rsum^2 * 1e-9 rsum
+  // Peak attraction where (sigma/d)^6 = 7/26 (d = 1.244 rsum): F* = 24 eps x (1 - 2x) / d*
+  // with x = 7/26; it is a maximum, and the table (spacing 1e-3 rsum) never exceeds it.
+  const double x6 = 7.0 / 26.0;
+  const double dstar = rsum / std::pow(2.0, 1.0 / 6.0) / std::pow(x6, 1.0 / 6.0);
+  const double fstar = kernels::attraction_law(eps, rsum, dstar).force;
+  EXPECT_NEAR(fstar, 24.0 * eps * x6 * (1 - 2 * x6) / dstar, 1e-13 * fstar);
+  EXPECT_GE(fstar, kernels::attraction_law(eps, rsum, dstar * (1 + 1e-4)).force);
+  EXPECT_GE(fstar, kernels::attraction_law(eps, rsum, dstar * (1 - 1e-4)).force);
+  EXPECT_LE(t.fpeak, fstar * (1 + 1e-14));
+  EXPECT_GT(t.fpeak, fstar * (1 - 1e-5));  // quadratic sampling error (1e-3)^2 scale
+  // eps = 0 is off.
+  EXPECT_EQ(kernels::attraction_law(0.0, rsum, 1.5 * rsum).force, 0.0);
+}
+
+TEST(ContactPairLaw, KernelMatchesLawAndContact) {
+  const LawTable t = law_table();
+  SceneConfig sc = bare_scene();
+  sc.epsilon_min = -t.eps;
+  sc.effects.attraction = true;
+  const kernels::LawParams p = law_params(sc);
+  using E = kernels::PairEffects<kernels::Damping::None, false, false, true>;
+  const double ang = 0.7;  // oblique: the force must come out along n
+  const double cx = std::cos(ang), cy = std::sin(ang);
+  for (double d : t.d) {
+    double delta = 0.0;
+    const auto f = kernels::pair_force<E, double>(p, d * cx, d * cy, 0.0, 0.0, t.rsum, 0.0, 0.0, delta);
+    const double fn = f.fx * cx + f.fy * cy;        // along n (towards j)
+    const double fperp = -f.fx * cy + f.fy * cx;    // must vanish
+    if (d >= 3.0 * t.rsum) {
+      EXPECT_EQ(f.fx, 0.0) << "beyond the cutoff, d/rsum = " << d / t.rsum;
+      EXPECT_EQ(f.fy, 0.0);
+    } else if (d < t.rsum) {
+      // In contact the contact law alone acts: repulsion kn xi along -n. The normal is
+      // rebuilt from rounded components (dx = d cos a, ...): a few ulps of the projection.
+      const double xi = t.rsum - d;
+      EXPECT_NEAR(fn, -sc.kn * xi, 1e-13 * sc.kn * xi);
+    } else if (d > t.rsum) {
+      // Same law as attraction_law; the kernel forms (sigma/d)^6 from d^2 without pow,
+      // so they agree to round-off, measured against the peak force (cancellation near
+      // contact makes the local relative difference meaningless there).
+      EXPECT_NEAR(fn, kernels::attraction_law(t.eps, t.rsum, d).force, 1e-14 * t.fpeak) << "d/rsum = " << d / t.rsum;
+    }
+    EXPECT_NEAR(fperp, 0.0, 1e-15 * std::max(t.fpeak, sc.kn * std::fabs(t.rsum - d)));
+    EXPECT_EQ(f.ft, 0.0);
+  }
+  // At exactly d = R_i + R_j the contact force is zero and the attraction is zero up to
+  // round-off: the kernel forms (sigma/d)^6 = (2^(-1/3))^3 = 1/2 in floating point, so
+  // 1 - 2 (sigma/d)^6 is a few ulps, i.e. ~1e-15 of the peak force.
+  double delta = 0.0;
+  const auto f0 = kernels::pair_force<E, double>(p, t.rsum, 0.0, 0.0, 0.0, t.rsum, 0.0, 0.0, delta);
+  EXPECT_LT(std::fabs(f0.fx), 1e-14 * t.fpeak);
+  EXPECT_EQ(f0.fy, 0.0);
+}
+
+TEST(ContactPairLaw, ShiftedForceVariant) {
+  const LawTable t = law_table();
+  const double eps = t.eps, rsum = t.rsum, rc = 3.0 * rsum;
+  for (double d : t.d) {
+    if (!(d > rsum && d < rc)) continue;
+    const auto s = kernels::attraction_law(eps, rsum, d, 3.0, true);
+    // Shifted force: F_sf = F - F(rc), Phi_sf = Phi - Phi(rc) - (d - rc) F(rc).
+    const double fc = lj_force(eps, rsum, rc), pc = lj_phi(eps, rsum, rc);
+    EXPECT_NEAR(s.force, lj_force(eps, rsum, d) - fc, 1e-13 * t.fpeak);
+    EXPECT_NEAR(s.phi, lj_phi(eps, rsum, d) - pc - (d - rc) * fc, 1e-13 * eps);
+    const double h = 1e-5 * rsum;  // same finite-difference budget as the plain law
+    if (d - h > rsum && d + h < rc) {
+      const double dphi = (kernels::attraction_law(eps, rsum, d + h, 3.0, true).phi -
+                           kernels::attraction_law(eps, rsum, d - h, 3.0, true).phi) / (2 * h);
+      EXPECT_NEAR(s.force, dphi, 1e-7 * t.fpeak);
+    }
+  }
+  // Both go to zero continuously at the cutoff: linearly (F) and quadratically (Phi) in
+  // the distance to rc; at rc (1 - 1e-9) they are ~1e-9 of the peak or less.
+  const auto at = kernels::attraction_law(eps, rsum, rc * (1 - 1e-9), 3.0, true);
+  EXPECT_LT(std::fabs(at.force), 1e-9 * t.fpeak);
+  EXPECT_LT(std::fabs(at.phi), 1e-12 * eps);
+  // Just above contact the shifted force is F(R_i + R_j) - F(rc) = -F(rc): the shift
+  // makes the force jump by F(rc) (~0.2 % of the peak) where the contact law takes over
+  // (zero force at xi = 0). A property of the variant, not of the plain law.
+  const double fc = lj_force(eps, rsum, rc);
+  EXPECT_NEAR(kernels::attraction_law(eps, rsum, rsum * (1 + 1e-12), 3.0, true).force, -fc, 1e-9 * t.fpeak);
+  EXPECT_GT(fc, 1e-3 * t.fpeak);
+  // The kernel's shifted variant (law_params with shifted_force) equals attraction_law.
+  SceneConfig sc = bare_scene();
+  sc.epsilon_min = -eps;
+  sc.effects.attraction = true;
+  sc.shifted_force = true;
+  const kernels::LawParams p = law_params(sc);
+  using E = kernels::PairEffects<kernels::Damping::None, false, false, true>;
+  for (double d : t.d) {
+    if (!(d > rsum)) continue;
+    double delta = 0.0;
+    const auto f = kernels::pair_force<E, double>(p, d, 0.0, 0.0, 0.0, rsum, 0.0, 0.0, delta);
+    if (d >= rc) EXPECT_EQ(f.fx, 0.0);
+    else EXPECT_NEAR(f.fx, kernels::attraction_law(eps, rsum, d, 3.0, true).force, 1e-14 * t.fpeak) << d / rsum;
+  }
+}
+
+// ---------------------------------------------------------------------------------
+// Newton's third law, scalar vs SIMD (case 6)
+// ---------------------------------------------------------------------------------
+
+using FullEffects = kernels::PairEffects<kernels::Damping::Restitution, true, true, true>;
+
+// Polydisperse disks (R in [1.5, 2.3] um) on a jittered square lattice of spacing 3.7 um,
+// below most radius sums: many overlapping pairs (overlap < 1.2 um < R_min, so the
+// engine's guard accepts them), and every pair within the attraction range listed.
+SceneConfig newton_scene() {
+  SceneConfig sc = bare_scene();
+  sc.width = 60e-6;
+  sc.height = 60e-6;
+  sc.walls = {true, true, true, true};
+  sc.effects = EffectSwitches{};  // everything on
+  sc.damping_input = DampingInput::Restitution;
+  sc.restitution = 0.5;
+  sc.epsilon_min = -10e-6;
+  sc.gamma_b = 5.0;
+  sc.dt = 1e-7;
+  std::mt19937_64 rng(12345);
+  std::uniform_real_distribution<double> U(0.0, 1.0);
+  std::vector<ParticleInit> ps;
+  for (int iy = 0; iy < 12; ++iy)
+    for (int ix = 0; ix < 12; ++ix) {
+      ParticleInit p;
+      p.r = 1.5e-6 + 0.8e-6 * U(rng);
+      p.x = 8e-6 + 3.7e-6 * ix + 0.3e-6 * (U(rng) - 0.5);
+      p.y = 8e-6 + 3.7e-6 * iy + 0.3e-6 * (U(rng) - 0.5);
+      p.vx = 0.02 * (U(rng) - 0.5);
+      p.vy = 0.02 * (U(rng) - 0.5);
+      p.omega = 4e3 * (U(rng) - 0.5);
+      ps.push_back(p);
+    }
+  set_particles(sc, ps);
+  return sc;
+}
+
+TEST(ContactNewton, ThirdLawScalarAndSimd) {
+  const SceneConfig sc = newton_scene();
+  Simulation sim(sc, sc.explicit_particles, one_thread());
+  sim.run_steps(40);  // builds tangential history (sticking and sliding contacts)
+  const auto key = sim.pair_key();
+  ASSERT_EQ(key.damping, kernels::Damping::Restitution);
+  ASSERT_TRUE(key.friction && key.rotation && key.attraction);
+  const kernels::LawParams p = law_params(sc);
+  const ParticleStore& s0 = sim.store();
+  const NeighborList& l0 = sim.neighbors();
+  const std::size_t n = s0.n;
+
+  // (1) Tangential elongations of (a, b) and (b, a) are bit-identical.
+  std::map<std::pair<std::int64_t, std::int64_t>, double> hist;
+  for (const auto& h : sim.pair_history()) hist[{h.a, h.b}] = h.delta;
+  ASSERT_GT(hist.size(), 100u) << "the configuration should have many contacts";
+  for (const auto& [ab, delta] : hist) {
+    const auto it = hist.find({ab.second, ab.first});
+    ASSERT_NE(it, hist.end()) << "history of " << ab.first << "-" << ab.second << " has no mirror";
+    EXPECT_TRUE(same_bits(delta, it->second)) << ab.first << "-" << ab.second;
+  }
+
+  // (2) Direct evaluation of every listed pair (i, j) and its mirror (j, i): the force on
+  // j is bit-exactly minus the force on i, the tangential component (torque sign) and the
+  // advanced elongation are bit-identical.
+  std::vector<double> scale(n, 0.0);  // sum of |pair force components| per particle
+  int contacts = 0, attracting = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    for (auto k = static_cast<std::size_t>(l0.start[i]); k < static_cast<std::size_t>(l0.start[i] + l0.count[i]); ++k) {
+      const auto j = static_cast<std::size_t>(l0.j[k]);
+      std::size_t kk = 0;
+      bool found = false;
+      for (auto q = static_cast<std::size_t>(l0.start[j]); q < static_cast<std::size_t>(l0.start[j] + l0.count[j]); ++q)
+        if (static_cast<std::size_t>(l0.j[q]) == i) {
+          kk = q;
+          found = true;
+        }
+      ASSERT_TRUE(found) << "the full list must hold both (i, j) and (j, i)";
+      auto eval = [&](std::size_t a, std::size_t b, double delta) {
+        const double wsum = s0.r[a] * s0.omega[a] + s0.r[b] * s0.omega[b];
+        const double meff = s0.m[a] * s0.m[b] / (s0.m[a] + s0.m[b]);
+        const auto f = kernels::pair_force<FullEffects, double>(p, s0.x[b] - s0.x[a], s0.y[b] - s0.y[a], s0.vx[a] - s0.vx[b],
+                                                                s0.vy[a] - s0.vy[b], s0.r[a] + s0.r[b], wsum, meff, delta);
+        return std::pair{f, delta};
+      };
+      const auto [fij, dij] = eval(i, j, l0.delta[k]);
+      const auto [fji, dji] = eval(j, i, l0.delta[kk]);
+      // == is bit-exact for non-zero values; a zero force (listed pair in the skin,
+      // beyond the cutoff) may come out as +0 on one side and -0 on the other.
+      EXPECT_EQ(fji.fx, -fij.fx) << "pair " << s0.id[i] << "-" << s0.id[j];
+      EXPECT_EQ(fji.fy, -fij.fy) << "pair " << s0.id[i] << "-" << s0.id[j];
+      EXPECT_EQ(fji.ft, fij.ft);
+      EXPECT_TRUE(same_bits(dji, dij));
+      scale[i] += std::fabs(fij.fx) + std::fabs(fij.fy);
+      const double dd = std::hypot(s0.x[j] - s0.x[i], s0.y[j] - s0.y[i]);
+      if (dd < s0.r[i] + s0.r[j]) ++contacts;
+      else if (fij.fx != 0.0 || fij.fy != 0.0) ++attracting;
+    }
+  }
+  EXPECT_GT(contacts, 200);    // the test must cover contacts ...
+  EXPECT_GT(attracting, 200);  // ... and pure attraction
+
+  // (3) Kernel paths on copies of the same state and history.
+  auto run_kernel = [&](int path) {
+    ParticleStore s = s0;
+    NeighborList l = l0;
+    kernels::PairKernelKey k = key;
+    if (path == 0) {
+      kernels::pair_forces_scalar(s, l, p, k, 0, n);
+    } else {
+      k.canonical = (path == 1);
+      kernels::select_pair_kernel(k)(s, l, p, 0, n);
+    }
+    return std::pair{std::move(s), std::move(l)};
+  };
+  const auto [ss, ls] = run_kernel(0);  // scalar reference
+  const auto [sc1, lc1] = run_kernel(1);  // SIMD, canonical summation
+  const auto [sc0, lc0] = run_kernel(2);  // SIMD, lane-wise summation
+
+  // Canonical SIMD = scalar, bit for bit (same IEEE operations, same summation order).
+  for (std::size_t i = 0; i < n; ++i) {
+    EXPECT_TRUE(same_bits(ss.fx[i], sc1.fx[i]) && same_bits(ss.fy[i], sc1.fy[i]) && same_bits(ss.tq[i], sc1.tq[i]))
+        << "slot " << i;
+  }
+  ASSERT_EQ(ls.delta.size(), lc1.delta.size());
+  for (std::size_t k = 0; k < ls.delta.size(); ++k) {
+    EXPECT_TRUE(same_bits(ls.delta[k], lc1.delta[k])) << "entry " << k;
+    EXPECT_TRUE(same_bits(ls.delta[k], lc0.delta[k])) << "entry " << k;  // history does not depend on summation
+  }
+
+  // Sum of all internal forces ~ 0. Every pair term cancels exactly against its mirror,
+  // so only the rounding of the sums remains: per particle at most (entries) u * scale_i
+  // (recursive summation bound), plus n u sum |f_i| for the total.
+  for (const auto* st : {&ss, &sc1, &sc0}) {
+    double sx = 0, sy = 0, ax = 0, ay = 0, bound = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      sx += st->fx[i];
+      sy += st->fy[i];
+      ax += std::fabs(st->fx[i]);
+      ay += std::fabs(st->fy[i]);
+      bound += static_cast<double>(l0.start[i + 1] - l0.start[i]) * kU * scale[i];
+    }
+    EXPECT_LE(std::fabs(sx), bound + n * kU * ax);
+    EXPECT_LE(std::fabs(sy), bound + n * kU * ay);
+    EXPECT_GT(ax, 0.0);
+  }
+  // Lane-wise SIMD differs from the scalar sum only by summation order.
+  for (std::size_t i = 0; i < n; ++i) {
+    const double tol = 2.0 * static_cast<double>(l0.start[i + 1] - l0.start[i]) * kU * scale[i];
+    EXPECT_NEAR(sc0.fx[i], ss.fx[i], tol);
+    EXPECT_NEAR(sc0.fy[i], ss.fy[i], tol);
+  }
+}
+
+// The engine's own step keeps the mirror histories identical over a longer run (with
+// rebuilds and re-sorts), in both summation modes.
+TEST(ContactNewton, MirrorHistoryAfterRun) {
+  SceneConfig sc = newton_scene();
+  sc.effects.background_friction = false;
+  for (bool det : {false, true}) {
+    EngineOptions o = one_thread();
+    o.deterministic = det;
+    Simulation sim(sc, sc.explicit_particles, o);
+    sim.request_rebuild(true);
+    sim.run_steps(150);
+    std::map<std::pair<std::int64_t, std::int64_t>, double> hist;
+    for (const auto& h : sim.pair_history()) hist[{h.a, h.b}] = h.delta;
+    ASSERT_GT(hist.size(), 100u);
+    for (const auto& [ab, delta] : hist) {
+      const auto it = hist.find({ab.second, ab.first});
+      ASSERT_NE(it, hist.end());
+      EXPECT_TRUE(same_bits(delta, it->second));
+    }
+    // Total x momentum: no wall contacts (lattice well inside the box), background
+    // friction off, gravity acts on y only, so it is conserved up to the rounding of the
+    // velocity updates although the internal forces reach 1e5 N.
+    const auto s = sim.id_ordered();
+    double px = 0, scale = 0;
+    for (std::size_t i = 0; i < s.x.size(); ++i) {
+      px += s.m[i] * s.vx[i];
+      scale += s.m[i] * std::fabs(s.vx[i]);
+    }
+    double px0 = 0;
+    for (const auto& q : sc.explicit_particles) px0 += sc.mass_of(q.r) * q.vx;
+    EXPECT_NEAR(px, px0, 1e-12 * scale);
+  }
+}
+
+// ---------------------------------------------------------------------------------
+// Friction on the floor
+// ---------------------------------------------------------------------------------
+
+// A disk resting on the floor at its static overlap m g / kn, sliding with vx = v0.
+struct FloorDisk {
+  SceneConfig sc;
+  double r, m, v0;
+};
+
+FloorDisk floor_disk(double v0, bool rotation, double mu_s, double mu_d, double kt, double dt) {
+  FloorDisk f;
+  f.sc = bare_scene();
+  f.sc.walls = {false, false, true, false};
+  f.sc.effects.gravity = true;
+  f.sc.effects.friction = true;
+  f.sc.effects.rotation = rotation;
+  f.sc.mu_s = mu_s;
+  f.sc.mu_d = mu_d;
+  f.sc.kt = kt;
+  f.sc.gamma_t = 2.0;
+  f.sc.dt = dt;
+  f.sc.width = 3e-4;  // slides < 70 um; left/right walls are off anyway
+  f.r = 2e-6;
+  f.m = f.sc.mass_of(f.r);
+  f.v0 = v0;
+  const double y = f.r - f.m * f.sc.gravity / f.sc.kn;  // static equilibrium on the floor
+  set_particles(f.sc, {ParticleInit{5e-5, y, f.r, v0, 0.0, 0.0, 0.0}});
+  return f;
+}
+
+TEST(ContactFriction, SlidingDeceleratesAtMuDG) {
+  // mu_s = 0.5, mu_d = 0.3, kt = 5e9 N/m, dt = 2 us. After a reset to the sliding force the
+  // spring reloads by kt v dt per step; sliding is continuous (no stick-slip sawtooth)
+  // while kt v dt > (mu_s - mu_d) m g, i.e. v > 3.1 mm/s here.
+  FloorDisk f = floor_disk(0.02, false, 0.5, 0.3, 5e9, 2e-6);
+  const double g = f.sc.gravity, dt = f.sc.dt;
+  const double v_min = (f.sc.mu_s - f.sc.mu_d) * f.m * g / (f.sc.kt * dt);
+  Simulation sim(f.sc, f.sc.explicit_particles, one_thread());
+  sim.run_steps(100);
+  const double v1 = sim.store().vx[0];
+  sim.run_steps(1900);
+  const double v2 = sim.store().vx[0];
+  ASSERT_GT(v2, 1.5 * v_min);
+  const double decel = (v1 - v2) / (1900 * dt);
+  // The friction force is mu_d kn xi with xi = m g / kn up to the rounding of the
+  // initial position (relative 1e-12): the deceleration is mu_d g to ~1e-12; the sums
+  // of 1900 increments add ~1e-13.
+  EXPECT_NEAR(decel / (f.sc.mu_d * g), 1.0, 1e-9);
+  // No spin without rotation.
+  EXPECT_EQ(sim.store().omega[0], 0.0);
+  // The disk eventually stops (static friction holds it): after v0/(mu_d g) plus margin.
+  sim.run_steps(static_cast<std::int64_t>(1.3 * f.v0 / (f.sc.mu_d * g) / dt));
+  EXPECT_LT(std::fabs(sim.store().vx[0]), 0.02 * f.v0);
+
+  // Slow sliding with the paper's kt = 5e8 N/m and dt = 1 us: kt v dt < (mu_s - mu_d) m g
+  // (v < 6.3 cm/s for this disk), so after each reset to mu_d f_n the spring reloads over
+  // several steps up to mu_s f_n before slipping again (the reset rule of SPEC 3). The
+  // mean friction then lies between the two bounds, never outside them (measured 0.39 g).
+  FloorDisk slow = floor_disk(0.02, false, 0.5, 0.3, 5e8, 1e-6);
+  Simulation sim2(slow.sc, slow.sc.explicit_particles, one_thread());
+  sim2.run_steps(20);
+  const double w1 = sim2.store().vx[0];
+  sim2.run_steps(2000);
+  const double w2 = sim2.store().vx[0];
+  ASSERT_GT(w2, 0.0);
+  const double mean_decel = (w1 - w2) / (2000 * slow.sc.dt) / g;
+  EXPECT_GE(mean_decel, slow.sc.mu_d * (1 - 1e-9));
+  EXPECT_LE(mean_decel, slow.sc.mu_s * (1 + 1e-9));
+}
+
+TEST(ContactFriction, RollingStartsAtOneThirdOfSlideTime) {
+  // mu_s = mu_d = 0.3: sliding is continuous down to v_t ~ 0 (no sawtooth before rolling
+  // starts, see above), so the onset time is sharp.
+  FloorDisk f = floor_disk(0.02, true, 0.3, 0.3, 5e9, 2e-6);
+  const double g = f.sc.gravity, dt = f.sc.dt, r = f.r, m = f.m, v0 = f.v0, mu = f.sc.mu_d;
+  const double inertia = m * r * r / 2;
+  Simulation sim(f.sc, f.sc.explicit_particles, one_thread());
+  const double t_roll = v0 / (3 * mu * g);
+  const auto n_roll = static_cast<int>(t_roll / dt);
+  // Angular momentum about the contact point, I omega - m R vx: friction acts at the
+  // contact and the engine's torque is R F_t, so it is conserved exactly step by step.
+  const double l0 = -m * r * v0;
+  int onset = -1;
+  double vx_before = 0, om_before = 0;
+  double vx_sum = 0, vt_sum = 0, vx_dev = 0;
+  int samples = 0;
+  const int total = 3 * n_roll;
+  for (int k = 1; k <= total; ++k) {
+    sim.step();
+    const double vx = sim.store().vx[0], om = sim.store().omega[0];
+    const double vt = vx + r * om;
+    // Rounding of the velocity updates only (~1e-16 relative per step).
+    EXPECT_NEAR(inertia * om - m * r * vx, l0, 1e-12 * std::fabs(l0)) << "step " << k;
+    if (onset < 0 && vt <= 0.0) onset = k;
+    if (k == n_roll / 2) {
+      vx_before = vx;
+      om_before = om;
+    }
+    if (k > 2 * n_roll) {
+      vx_sum += vx;
+      vt_sum += vt;
+      vx_dev = std::max(vx_dev, std::fabs(vx - 2 * v0 / 3));
+      ++samples;
+    }
+  }
+  // While sliding: dv/dt = -mu g, d omega/dt = -2 mu g / R (stored values are at t - dt/2).
+  const double th = (n_roll / 2 - 0.5) * dt;
+  EXPECT_NEAR(vx_before, v0 - mu * g * th, 1e-9 * v0);
+  EXPECT_NEAR(om_before, -2 * mu * g / r * th, 1e-9 * v0 / r);
+  // The stored v_t of step k is v_t((k - 1/2) dt): the first k with v_t <= 0 has
+  // (k - 1/2) dt within one step after t_roll.
+  ASSERT_GT(onset, 0);
+  EXPECT_GE((onset - 0.5) * dt, t_roll - 1e-3 * dt);
+  EXPECT_LT((onset - 0.5) * dt, t_roll + dt);
+  // Afterwards the disk rolls at 2 v0 / 3. The stuck spring starts preloaded with
+  // mu m g, so v_t oscillates in the tangential mode omega_t = sqrt(3 kt / m) with
+  // amplitude mu g / omega_t * 3 (vx carries a third of it); the mean over many periods
+  // (here ~11) is the rolling velocity.
+  const double omega_t = std::sqrt(3 * f.sc.kt / m);
+  const double amp_vx = mu * g / omega_t;
+  EXPECT_LT(vx_dev, 1.1 * amp_vx);
+  EXPECT_NEAR(vx_sum / samples, 2 * v0 / 3, 0.05 * amp_vx + 1e-6 * v0);
+  EXPECT_NEAR(vt_sum / samples, 0.0, 0.15 * amp_vx + 1e-6 * v0);
+}
+
+TEST(ContactFriction, StaticFrictionHoldsBelowMuS) {
+  // A resting disk given a small tangential velocity v0: the stuck spring (rotation off:
+  // omega_t = sqrt(kt/m)) stops it within a quarter period with a peak force
+  // v0 sqrt(kt m). Choose v0 so that this is half of mu_s m g: it must stay stuck.
+  for (bool push_hard : {false, true}) {
+    SceneConfig base = bare_scene();
+    const double kt = 5e8, mu_s = 0.5, mu_d = 0.3, r = 2e-6, m = base.mass_of(r), g = base.gravity;
+    const double omega_t = std::sqrt(kt / m);
+    const double v0 = (push_hard ? 8.0 : 0.5) * mu_s * m * g / std::sqrt(kt * m);
+    FloorDisk f = floor_disk(v0, false, mu_s, mu_d, kt, 1e-6);
+    Simulation sim(f.sc, f.sc.explicit_particles, one_thread());
+    const double x0 = f.sc.explicit_particles[0].x;
+    const double amp = v0 / omega_t;  // stuck-oscillation amplitude of x
+    const auto steps = static_cast<int>(20 * 2 * kPi / omega_t / f.sc.dt);  // 20 periods
+    double max_dx = 0, max_force_ratio = 0;
+    for (int k = 0; k < steps; ++k) {
+      sim.step();
+      const auto& s = sim.store();
+      max_dx = std::max(max_dx, std::fabs(s.x[0] - x0));
+      const double fn = f.sc.kn * (r - s.y[0]);
+      max_force_ratio = std::max(max_force_ratio, kt * std::fabs(s.wall_delta[kWallBottom][0]) / (mu_s * fn));
+    }
+    if (!push_hard) {
+      // Stuck: the excursion is the spring's amplitude (leapfrog changes it by
+      // O((omega_t dt)^2) = 3e-5; 2% covers it), the elongation stays below the
+      // Coulomb bound (half of it by construction), nothing slides.
+      EXPECT_LT(max_dx, 1.02 * amp);
+      EXPECT_LT(max_force_ratio, 0.55);
+      EXPECT_GT(max_force_ratio, 0.45);
+    } else {
+      // Pushed with 8x the static limit: it slides, and travels much further than the
+      // stuck amplitude (about v0^2 / (2 mu_d g) = 6.7 v0/omega_t here).
+      EXPECT_GT(max_dx, 3.0 * amp);
+      EXPECT_LE(max_force_ratio, 1.0 + 1e-9);  // Coulomb bound never exceeded
+    }
+  }
+}
+
+}  // namespace
+}  // namespace dempack
