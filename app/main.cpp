@@ -50,7 +50,7 @@ int main(int argc, char** argv) {
   add_scene_args(run, run_args);
   run->add_option("--threads", run_opt.engine.threads, "worker threads (default: all cores)")->check(CLI::NonNegativeNumber);
   run->add_flag("--deterministic", run_opt.engine.deterministic,
-                "canonical pair summation: identical bits for any thread count, skin and sort interval");
+                "accepted for scripts; results are always bit-identical for any thread count, skin and sort interval");
   run->add_option("--out", out_dir, "output folder (default: out/<scene>-s<seed>)");
   run->add_flag("--quiet", run_opt.quiet, "no progress output");
   run->add_flag("--force", run_opt.force, "run even if the scene check refuses the scene");

@@ -77,13 +77,13 @@ void BM_PairKernel(benchmark::State& st) {
   const auto fn = kernels::select_pair_kernel(p.sim->pair_key());
   const auto law = law_params(p.scene);
   for (auto _ : st) {
-    fn(s, l, law, 0, s.n);
-    benchmark::DoNotOptimize(s.fx.data());
+    fn(s, l, law, 0, l.pair_batches());
+    benchmark::DoNotOptimize(l.pfx.data());
   }
   st.counters["particle_steps_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
   st.counters["pairs_per_s"] = benchmark::Counter(
-      static_cast<double>(st.iterations()) * static_cast<double>(l.entries()), benchmark::Counter::kIsRate);
+      static_cast<double>(st.iterations()) * static_cast<double>(l.pairs()), benchmark::Counter::kIsRate);
 }
 
 void BM_NeighborBuild(benchmark::State& st) {
@@ -132,6 +132,8 @@ void BM_Integrate(benchmark::State& st) {
   sp.g = p.scene.gravity;
   sp.gamma_b = p.scene.gamma_b;
   sp.dt_kick = sp.dt_drift = 0.0;  // forces are applied but nothing moves: repeatable
+  NeighborList l = p.sim->neighbors();
+  sp.pairs = &l;  // includes each particle's sum over its pairs
   for (auto _ : st) benchmark::DoNotOptimize(fn(s, sp, 0, s.n));
   st.counters["particle_steps_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);

@@ -1,5 +1,7 @@
 #include "kernels/integrate.hpp"
 
+#include "kernels/pair_kernel.hpp"
+
 #include <cmath>
 
 namespace dempack::kernels {
@@ -26,8 +28,14 @@ double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   double maxd2 = 0.0;
   bool bad = false;
   for (std::size_t i = begin; i < end; ++i) {
-    double fx = s.fx[i], fy = s.fy[i], tq = s.tq[i];
     const double r = s.r[i];
+    if (p.pairs) {
+      const PairSum ps = sum_pairs_of(*p.pairs, i);
+      s.fx[i] = ps.fx;
+      s.fy[i] = ps.fy;
+      s.tq[i] = E::rotation ? r * ps.ft : 0.0;
+    }
+    double fx = s.fx[i], fy = s.fy[i], tq = s.tq[i];
     const double rw = E::rotation ? r * s.omega[i] : 0.0;
     for (int w = 0; w < nw; ++w) {
       const WallDef& d = defs[w];

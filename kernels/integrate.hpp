@@ -1,5 +1,6 @@
-// Per-particle part of a step: wall contacts, gravity, background friction, and the
-// leapfrog update (SPEC 5, 6), fused into one pass over the storage.
+// Per-particle part of a step: the sum of the particle's pair results, wall contacts,
+// gravity, background friction, and the leapfrog update (SPEC 5, 6), fused into one
+// pass over the storage.
 //
 // Leapfrog with half-step velocities: the stored v and omega are v(t - dt/2). A step
 // computes the forces F(t) from r(t) and v(t - dt/2), then
@@ -12,12 +13,15 @@
 #include <cstddef>
 
 #include "kernels/force_law.hpp"
+#include "runtime/neighbor.hpp"
 #include "runtime/store.hpp"
 
 namespace dempack::kernels {
 
 struct StepParams {
   LawParams law;
+  // Pair results to sum first (kernels/pair_kernel.hpp); null: use s.fx, s.fy, s.tq as they are.
+  const NeighborList* pairs = nullptr;
   double width = 0, height = 0;
   bool walls[4] = {true, true, true, true};  // left, right, bottom, top
   double g = 0;        // used when gravity is on

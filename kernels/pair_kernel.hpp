@@ -4,6 +4,11 @@
 // per run; inside, the effect flags are template parameters, so an effect that is off
 // is not compiled into the loop at all. The instantiations are spread over several
 // translation units (pair_kernel_*.cpp) to keep the build parallel and light.
+//
+// A step evaluates every pair once, in SIMD batches of W pairs, into the pair's own
+// result slots (NeighborList::pfx/pfy/pft), then each particle sums its pairs in the
+// order of its full list (ascending partner id): see `sum_pairs_of`. The sum is part of
+// the finish kernel's pass over the particles.
 #pragma once
 
 #include <cstddef>
@@ -14,21 +19,51 @@
 
 namespace dempack::kernels {
 
-// Computes s.fx, s.fy, s.tq (pair contributions only) for slots [begin, end) and
-// advances the tangential history in `list`.
-using PairKernelFn = void (*)(ParticleStore& s, NeighborList& list, const LawParams& p,
-                              std::size_t begin, std::size_t end);
+// Evaluates pair batches [b0, b1) (each of simd::W pairs) and advances their history.
+using PairKernelFn = void (*)(const ParticleStore& s, NeighborList& list, const LawParams& p,
+                              std::size_t b0, std::size_t b1);
 
 struct PairKernelKey {
   Damping damping = Damping::None;
   bool friction = false, rotation = false, attraction = false;
-  bool canonical = false;  // sequential summation in partner-id order (deterministic mode)
 };
 
 PairKernelFn select_pair_kernel(const PairKernelKey& key);
 
-// Scalar reference of the same kernel (tests compare the SIMD path against it).
-void pair_forces_scalar(ParticleStore& s, NeighborList& list, const LawParams& p,
-                        const PairKernelKey& key, std::size_t begin, std::size_t end);
+// Scalar reference of the same evaluation over pairs [p0, p1) (tests compare the SIMD
+// path against it bit for bit).
+void pair_forces_scalar(const ParticleStore& s, NeighborList& list, const LawParams& p,
+                        const PairKernelKey& key, std::size_t p0, std::size_t p1);
+
+struct PairSum {
+  double fx = 0, fy = 0, ft = 0;  // force on the particle, sum of tangential components
+};
+
+// Sum of particle i's pair results, in partner-id order. The owner of a pair receives
+// +f, the partner -f (exact negation: Newton's third law to the bit); both receive the
+// same tangential component, whose torque is R ft on each (SPEC 3).
+inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) {
+  PairSum r;
+  const auto b = static_cast<std::size_t>(l.start[i]);
+  const auto e = b + static_cast<std::size_t>(l.count[i]);
+  for (std::size_t k = b; k < e; ++k) {
+    const std::int32_t c = l.inc[k];
+    const auto q = static_cast<std::size_t>(c >> 1);
+    if (c & 1) {
+      r.fx -= l.pfx[q];
+      r.fy -= l.pfy[q];
+    } else {
+      r.fx += l.pfx[q];
+      r.fy += l.pfy[q];
+    }
+    r.ft += l.pft[q];
+  }
+  return r;
+}
+
+// Whole pair phase for tests and benchmarks: evaluate all pairs (SIMD or scalar), then
+// write every particle's sums into s.fx, s.fy and s.tq.
+void evaluate_pair_forces(ParticleStore& s, NeighborList& list, const LawParams& p, const PairKernelKey& key,
+                          bool scalar = false);
 
 }  // namespace dempack::kernels

@@ -17,7 +17,8 @@
 namespace dempack {
 
 namespace {
-constexpr std::size_t kGrain = 512;
+constexpr std::size_t kGrain = 512;       // particles per task
+constexpr std::size_t kPairGrain = 256;   // pair batches per task
 
 using Clock = std::chrono::steady_clock;
 double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
@@ -148,8 +149,7 @@ void Simulation::init_state(const std::vector<ParticleInit>& init) {
   policy_.height = scene_.height;
   policy_.r_max = rmax;
 
-  pair_key_ = {effects_.damping, effects_.friction, effects_.rotation && effects_.friction, effects_.attraction,
-               opt_.deterministic};
+  pair_key_ = {effects_.damping, effects_.friction, effects_.rotation && effects_.friction, effects_.attraction};
   pair_fn_ = kernels::select_pair_kernel(pair_key_);
   finish_fn_ = kernels::select_finish_kernel(
       {effects_.damping, effects_.friction, effects_.rotation, effects_.gravity, effects_.background});
@@ -160,6 +160,7 @@ void Simulation::init_state(const std::vector<ParticleInit>& init) {
   step_params_.g = scene_.gravity;
   step_params_.gamma_b = scene_.gamma_b;
   step_params_.dt_drift = scene_.dt;
+  step_params_.pairs = &list_;
 
   for (std::size_t i = 0; i < n; ++i)
     if (!std::isfinite(init[i].x) || !std::isfinite(init[i].y) || !std::isfinite(init[i].vx) ||
@@ -176,7 +177,7 @@ void Simulation::init_state(const std::vector<ParticleInit>& init) {
 void Simulation::rebuild() {
   const bool resort = force_resort_ || builds_since_sort_ + 1 >= static_cast<std::size_t>(std::max(1, scene_.sort_every));
   const auto t0 = Clock::now();
-  arena_->execute([&] { rebuild_neighbors(store_, list_, policy_, resort); });
+  arena_->execute([&] { rebuild_neighbors(store_, list_, policy_, resort, scratch_); });
   times_.neighbor += since(t0);
   builds_since_sort_ = resort ? 0 : builds_since_sort_ + 1;
   force_resort_ = false;
@@ -196,7 +197,8 @@ void Simulation::step() {
   const std::size_t n = store_.n;
   auto t0 = Clock::now();
   arena_->execute([&] {
-    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, kGrain),
+    // Split by pair batches, not particles: the work is proportional to pairs.
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, list_.pair_batches(), kPairGrain),
                       [&](const auto& r) { pair_fn_(store_, list_, step_params_.law, r.begin(), r.end()); });
   });
   times_.pair += since(t0);
@@ -349,7 +351,7 @@ std::vector<Simulation::HistoryEntry> Simulation::pair_history() const {
   for (std::size_t k = 0; k < s.n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
     for (auto e = static_cast<std::size_t>(list_.start[i]); e < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++e)
-      if (list_.delta[e] != 0.0) out.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.j[e])], list_.delta[e]});
+      if (list_.entry_delta(e) != 0.0) out.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.j[e])], list_.entry_delta(e)});
   }
   return out;  // ascending (a, b): ids in order, partners sorted by id within a particle
 }

@@ -4,11 +4,10 @@
 // skin/2 since the last build (re-sorting the storage into Morton order every
 // `sort_every` builds); evaluate pair forces (one specialized kernel); then walls,
 // gravity, background friction and the leapfrog update in one fused pass. All loops
-// run under a TBB arena of the requested width. Every particle's force is summed by
-// the particle itself in a fixed partner order and every reduction has a fixed order,
-// so the state after any number of steps is bit-identical for every thread count in
-// both modes; deterministic mode additionally sums pairs sequentially in partner-id
-// order, which makes the result independent of skin, sort interval and SIMD width too.
+// run under a TBB arena of the requested width. Each pair is evaluated once into its own
+// result slot and each particle sums its pairs in partner-id order, and every reduction
+// has a fixed order, so the state after any number of steps is bit-identical for every
+// thread count, skin, sort interval and SIMD width.
 #pragma once
 
 #include <array>
@@ -38,7 +37,7 @@ class SimulationError : public std::runtime_error {
 
 struct EngineOptions {
   int threads = 0;             // 0 = all cores
-  bool deterministic = false;  // canonical summation (see above)
+  bool deterministic = false;  // recorded only: results are always deterministic (see above)
 };
 
 // The effects actually simulated: a scene switch that is on *and* a non-zero parameter.
@@ -122,6 +121,7 @@ class Simulation {
   std::unique_ptr<tbb::task_arena> arena_;
   ParticleStore store_;
   NeighborList list_;
+  NeighborScratch scratch_;
   ListPolicy policy_;
   ResolvedEffects effects_;
   kernels::PairKernelKey pair_key_;

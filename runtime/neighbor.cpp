@@ -84,7 +84,7 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
       g.cell_start.assign(2, 0);
       continue;
     }
-    g.c = pair_cut(p, 2.0 * g.rmax);
+    g.c = 0.5 * pair_cut(p, 2.0 * g.rmax);  // half the largest same-class cut: fewer wasted candidates
     g.x0 = bx0[k];
     g.y0 = by0[k];
     const double span = std::max(bx1[k] - bx0[k], by1[k] - by0[k]);
@@ -215,30 +215,35 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
 }
 
 void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p, bool resort) {
+  NeighborScratch scratch;
+  rebuild_neighbors(s, list, p, resort, scratch);
+}
+
+void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p, bool resort,
+                       NeighborScratch& scratch) {
   const std::size_t n = s.n;
-  // The old list and the old slot <-> id maps carry the history across the permutation.
-  NeighborList old;
+  // The old pair list and the old slot <-> id maps carry the history across the permutation.
+  NeighborList& old = scratch.previous;
   std::swap(old, list);
   list.builds = old.builds;
-  const bool carry = old.count.size() == n && !old.delta.empty();
-  std::vector<std::int64_t> old_id;
-  std::vector<std::int32_t> old_slot_of_id;
+  const bool carry = old.pair_start.size() == n + 1 && !old.delta.empty();
+  auto& old_id = scratch.old_id;
+  auto& old_slot_of_id = scratch.old_slot_of_id;
   if (carry) {
     old_id.assign(s.id.begin(), s.id.end());
-    old_slot_of_id = s.slot_of_id;
+    old_slot_of_id.assign(s.slot_of_id.begin(), s.slot_of_id.end());
   }
   if (resort) s.permute(morton_order(s, p));
 
   const Search se = make_search(s, p);
   const std::size_t nblocks = (n + kBlock - 1) / kBlock;
-  struct BlockOut {
-    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle
-    std::vector<std::int32_t> counts;
-  };
-  std::vector<BlockOut> blocks(nblocks);
+  using BlockOut = NeighborScratch::Block;
+  auto& blocks = scratch.blocks;
+  blocks.resize(nblocks);
   tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
     BlockOut& out = blocks[b];
     const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
+    out.items.clear();
     out.counts.resize(i1 - i0);
     for (std::size_t i = i0; i < i1; ++i) {
       const std::size_t first = out.items.size();
@@ -249,40 +254,84 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       out.counts[i - i0] = static_cast<std::int32_t>(out.items.size() - first);
     }
   });
+
+  // Offsets: full list (padded per particle) and owned pairs (partner id > own id).
   list.count.resize(n);
   list.start.assign(n + 1, 0);
-  for (std::size_t b = 0; b < nblocks; ++b)
+  list.pair_start.assign(n + 1, 0);
+  auto& own = scratch.own;  // index within the particle's segment of its first owned entry
+  own.resize(n);
+  for (std::size_t b = 0; b < nblocks; ++b) {
+    std::size_t r = 0;
     for (std::size_t k = 0; k < blocks[b].counts.size(); ++k) {
       const std::size_t i = b * kBlock + k;
-      list.count[i] = blocks[b].counts[k];
-      list.start[i + 1] = list.start[i] + padded(list.count[i]);
+      const std::int32_t c = blocks[b].counts[k];
+      const auto* it = blocks[b].items.data() + r;
+      const std::int64_t me = s.id[i];
+      const auto first_owned = std::partition_point(it, it + c, [&](const auto& e) { return e.first < me; }) - it;
+      own[i] = static_cast<std::int32_t>(first_owned);
+      list.count[i] = c;
+      list.start[i + 1] = list.start[i] + padded(c);
+      list.pair_start[i + 1] = list.pair_start[i] + (c - static_cast<std::int32_t>(first_owned));
+      r += static_cast<std::size_t>(c);
     }
+  }
   const auto total = static_cast<std::size_t>(list.start[n]);
+  const auto npairs = static_cast<std::size_t>(list.pair_start[n]);
+  const std::size_t npad = (npairs + simd::W - 1) / simd::W * simd::W;
   list.j.assign(total, static_cast<std::int32_t>(n));
-  list.delta.assign(total, 0.0);
+  list.inc.assign(total, 0);
+  list.pi.assign(npad, static_cast<std::int32_t>(n));
+  list.pj.assign(npad, 0);
+  list.delta.assign(npad, 0.0);
+  list.pfx.assign(npad, 0.0);
+  list.pfy.assign(npad, 0.0);
+  list.pft.assign(npad, 0.0);
 
+  // Full list and owned pairs, with history from the old pair list.
   tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
     const BlockOut& in = blocks[b];
     std::size_t r = 0;
-    const std::size_t i0 = b * kBlock;
     for (std::size_t k = 0; k < in.counts.size(); ++k) {
-      const std::size_t i = i0 + k;
+      const std::size_t i = b * kBlock + k;
       const auto base = static_cast<std::size_t>(list.start[i]);
       const auto cnt = static_cast<std::size_t>(in.counts[k]);
-      // History: walk the particle's old entries (ascending partner id) alongside the new ones.
+      for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = in.items[r + e].second;
+      const auto o = static_cast<std::size_t>(own[i]);
+      const auto pb = static_cast<std::size_t>(list.pair_start[i]);
       std::size_t h = 0, he = 0, ob = 0;
       if (carry) {
         const auto os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(s.id[i])]);
-        ob = static_cast<std::size_t>(old.start[os]);
-        he = static_cast<std::size_t>(old.count[os]);
+        ob = static_cast<std::size_t>(old.pair_start[os]);
+        he = static_cast<std::size_t>(old.pair_start[os + 1]) - ob;
       }
-      for (std::size_t e = 0; e < cnt; ++e) {
-        const auto& it = in.items[r + e];
-        list.j[base + e] = it.second;
-        while (h < he && old_id[static_cast<std::size_t>(old.j[ob + h])] < it.first) ++h;
-        if (h < he && old_id[static_cast<std::size_t>(old.j[ob + h])] == it.first) list.delta[base + e] = old.delta[ob + h];
+      for (std::size_t e = o; e < cnt; ++e) {
+        const std::size_t q = pb + (e - o);
+        const std::int64_t partner = in.items[r + e].first;
+        list.pi[q] = static_cast<std::int32_t>(i);
+        list.pj[q] = in.items[r + e].second;
+        list.inc[base + e] = static_cast<std::int32_t>(2 * q);
+        while (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] < partner) ++h;
+        if (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] == partner) list.delta[q] = old.delta[ob + h];
       }
       r += cnt;
+    }
+  });
+  // Entries whose pair is owned by the partner: find it in the partner's owned range.
+  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+    const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
+    for (std::size_t i = i0; i < i1; ++i) {
+      const auto base = static_cast<std::size_t>(list.start[i]);
+      const std::int64_t me = s.id[i];
+      for (std::size_t e = 0; e < static_cast<std::size_t>(own[i]); ++e) {
+        const auto jj = static_cast<std::size_t>(list.j[base + e]);
+        const auto jb = static_cast<std::size_t>(list.start[jj]);
+        const auto* lo = list.j.data() + jb + own[jj];
+        const auto* hi = list.j.data() + jb + list.count[jj];
+        const auto* at = std::lower_bound(lo, hi, me, [&](std::int32_t slot, std::int64_t v) { return s.id[static_cast<std::size_t>(slot)] < v; });
+        const auto q = static_cast<std::size_t>(list.pair_start[jj]) + static_cast<std::size_t>(at - lo);
+        list.inc[base + e] = static_cast<std::int32_t>(2 * q + 1);
+      }
     }
   });
   // A pair with history that dropped out of the list had separated (its delta would be

@@ -1,11 +1,16 @@
 // Neighbour search: cell grid, Morton re-sort of the storage, Verlet lists with a skin.
 //
-// The list is "full": every particle owns the entries of all its partners, so each
-// particle sums its own force and no two threads ever write the same memory. Entries
-// of a particle are sorted by the partner's id (not its storage slot), which makes the
-// summation order canonical: independent of thread count, storage order, sort interval
-// and skin. Each particle's segment is padded to a multiple of the SIMD width with the
-// ghost slot, so kernels never run remainder loops.
+// Two views of the same neighbour set:
+// - the *full* list: every particle holds all its partners, sorted by the partner's id
+//   (not its storage slot) and padded to the SIMD width with the ghost slot;
+// - the *pair* list: every pair once, owned by its smaller id, grouped by owner slot
+//   and ascending partner id, padded at the end to the SIMD width.
+// The pair kernel evaluates each pair once (exact Newton's third law, half the work of a
+// full list, no padding waste per particle) and writes its result to the pair's own
+// slot, so no two threads ever write the same memory. Each particle then sums its pairs
+// through `inc`, in the order of its full list, i.e. by partner id: the summation order
+// is canonical, independent of thread count, storage order, sort interval, skin and SIMD
+// width.
 //
 // A pair (i, j) is listed when d_ij < rc_ij + skin, with rc_ij = cutoff_factor (R_i+R_j)
 // when the attraction is on and R_i + R_j (contact only) when it is off. The list stays
@@ -25,6 +30,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "kernels/simd.hpp"
 #include "runtime/store.hpp"
 
 namespace dempack {
@@ -38,13 +44,23 @@ struct ListPolicy {
 };
 
 struct NeighborList {
-  std::vector<std::int32_t> start;  // n + 1 offsets into j/delta, multiples of the SIMD width
+  // Full list.
+  std::vector<std::int32_t> start;  // n + 1 offsets into j/inc, multiples of the SIMD width
   std::vector<std::int32_t> count;  // real (unpadded) entries per particle
   avec<std::int32_t> j;             // partner slots (ghost slot n in padding lanes)
-  avec<double> delta;               // tangential elongation per entry
+  avec<std::int32_t> inc;           // pair of each entry: 2 * pair + (1 if this particle is its second)
+  // Pair list.
+  std::vector<std::int32_t> pair_start;  // n + 1: pairs owned by each slot (unpadded)
+  avec<std::int32_t> pi, pj;             // owner and partner slots; padding lanes (ghost, 0)
+  avec<double> delta;                    // tangential elongation per pair
+  avec<double> pfx, pfy, pft;            // last evaluation: force on the owner, tangential component
   std::size_t builds = 0;
 
   std::size_t entries() const { return count.empty() ? 0 : static_cast<std::size_t>(start.back()); }
+  std::size_t pairs() const { return pair_start.empty() ? 0 : static_cast<std::size_t>(pair_start.back()); }
+  std::size_t pair_batches() const { return pi.size() / simd::W; }
+  // Elongation of full-list entry k (the pair's, seen from either side: both are equal).
+  double entry_delta(std::size_t k) const { return delta[static_cast<std::size_t>(inc[k] >> 1)]; }
 };
 
 // Maximum list cutoff of any pair for this policy (largest pair + skin).
@@ -56,9 +72,25 @@ std::uint32_t morton_key(int cx, int cy);
 // Storage order sorted by (Morton key of the particle's cell, id): order[k] = old slot.
 std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy& p);
 
+// Buffers reused across rebuilds (the previous list, per-block candidates), so that a
+// rebuild allocates nothing once sizes have settled.
+struct NeighborScratch {
+  NeighborList previous;
+  struct Block {
+    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle
+    std::vector<std::int32_t> counts;
+  };
+  std::vector<Block> blocks;
+  std::vector<std::int32_t> own;
+  std::vector<std::int64_t> old_id;
+  std::vector<std::int32_t> old_slot_of_id;
+};
+
 // Rebuilds `list` for the current positions (history carried over by id pairs) and
 // records the reference positions. If `resort` is set, the storage is first permuted
 // into Morton order (history and wall history follow). Uses TBB; deterministic.
+void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p, bool resort,
+                       NeighborScratch& scratch);
 void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p, bool resort);
 
 // Brute-force reference (tests): for each slot, the partner slots within rc_ij + skin,

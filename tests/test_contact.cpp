@@ -595,8 +595,8 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
                                                                 s0.vy[a] - s0.vy[b], s0.r[a] + s0.r[b], wsum, meff, delta);
         return std::pair{f, delta};
       };
-      const auto [fij, dij] = eval(i, j, l0.delta[k]);
-      const auto [fji, dji] = eval(j, i, l0.delta[kk]);
+      const auto [fij, dij] = eval(i, j, l0.entry_delta(k));
+      const auto [fji, dji] = eval(j, i, l0.entry_delta(kk));
       // == is bit-exact for non-zero values; a zero force (listed pair in the skin,
       // beyond the cutoff) may come out as +0 on one side and -0 on the other.
       EXPECT_EQ(fji.fx, -fij.fx) << "pair " << s0.id[i] << "-" << s0.id[j];
@@ -612,38 +612,34 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
   EXPECT_GT(contacts, 200);    // the test must cover contacts ...
   EXPECT_GT(attracting, 200);  // ... and pure attraction
 
-  // (3) Kernel paths on copies of the same state and history.
-  auto run_kernel = [&](int path) {
+  // (3) Kernel paths on copies of the same state and history: the scalar reference and
+  // the SIMD kernel, each followed by the per-particle sums in partner-id order.
+  auto run_kernel = [&](bool scalar) {
     ParticleStore s = s0;
     NeighborList l = l0;
-    kernels::PairKernelKey k = key;
-    if (path == 0) {
-      kernels::pair_forces_scalar(s, l, p, k, 0, n);
-    } else {
-      k.canonical = (path == 1);
-      kernels::select_pair_kernel(k)(s, l, p, 0, n);
-    }
+    kernels::evaluate_pair_forces(s, l, p, key, scalar);
     return std::pair{std::move(s), std::move(l)};
   };
-  const auto [ss, ls] = run_kernel(0);  // scalar reference
-  const auto [sc1, lc1] = run_kernel(1);  // SIMD, canonical summation
-  const auto [sc0, lc0] = run_kernel(2);  // SIMD, lane-wise summation
+  const auto [ss, ls] = run_kernel(true);   // scalar reference
+  const auto [sv, lv] = run_kernel(false);  // SIMD
 
-  // Canonical SIMD = scalar, bit for bit (same IEEE operations, same summation order).
+  // SIMD = scalar, bit for bit (same IEEE operations per lane, same summation order).
   for (std::size_t i = 0; i < n; ++i) {
-    EXPECT_TRUE(same_bits(ss.fx[i], sc1.fx[i]) && same_bits(ss.fy[i], sc1.fy[i]) && same_bits(ss.tq[i], sc1.tq[i]))
+    EXPECT_TRUE(same_bits(ss.fx[i], sv.fx[i]) && same_bits(ss.fy[i], sv.fy[i]) && same_bits(ss.tq[i], sv.tq[i]))
         << "slot " << i;
   }
-  ASSERT_EQ(ls.delta.size(), lc1.delta.size());
-  for (std::size_t k = 0; k < ls.delta.size(); ++k) {
-    EXPECT_TRUE(same_bits(ls.delta[k], lc1.delta[k])) << "entry " << k;
-    EXPECT_TRUE(same_bits(ls.delta[k], lc0.delta[k])) << "entry " << k;  // history does not depend on summation
+  ASSERT_EQ(ls.delta.size(), lv.delta.size());
+  ASSERT_EQ(ls.pfx.size(), lv.pfx.size());
+  for (std::size_t q = 0; q < ls.delta.size(); ++q) {
+    EXPECT_TRUE(same_bits(ls.delta[q], lv.delta[q])) << "pair " << q;
+    EXPECT_TRUE(same_bits(ls.pfx[q], lv.pfx[q]) && same_bits(ls.pfy[q], lv.pfy[q]) && same_bits(ls.pft[q], lv.pft[q]))
+        << "pair " << q;
   }
 
   // Sum of all internal forces ~ 0. Every pair term cancels exactly against its mirror,
   // so only the rounding of the sums remains: per particle at most (entries) u * scale_i
   // (recursive summation bound), plus n u sum |f_i| for the total.
-  for (const auto* st : {&ss, &sc1, &sc0}) {
+  for (const auto* st : {&ss, &sv}) {
     double sx = 0, sy = 0, ax = 0, ay = 0, bound = 0;
     for (std::size_t i = 0; i < n; ++i) {
       sx += st->fx[i];
@@ -656,16 +652,10 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
     EXPECT_LE(std::fabs(sy), bound + n * kU * ay);
     EXPECT_GT(ax, 0.0);
   }
-  // Lane-wise SIMD differs from the scalar sum only by summation order.
-  for (std::size_t i = 0; i < n; ++i) {
-    const double tol = 2.0 * static_cast<double>(l0.start[i + 1] - l0.start[i]) * kU * scale[i];
-    EXPECT_NEAR(sc0.fx[i], ss.fx[i], tol);
-    EXPECT_NEAR(sc0.fy[i], ss.fy[i], tol);
-  }
 }
 
 // The engine's own step keeps the mirror histories identical over a longer run (with
-// rebuilds and re-sorts), in both summation modes.
+// rebuilds and re-sorts), with and without --deterministic.
 TEST(ContactNewton, MirrorHistoryAfterRun) {
   SceneConfig sc = newton_scene();
   sc.effects.background_friction = false;

@@ -116,7 +116,28 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
   ASSERT_EQ(l.start.size(), s.n + 1) << what;
   ASSERT_EQ(l.count.size(), s.n) << what;
   ASSERT_EQ(l.j.size(), static_cast<std::size_t>(l.start.back())) << what;
-  ASSERT_EQ(l.delta.size(), l.j.size()) << what;
+  ASSERT_EQ(l.inc.size(), l.j.size()) << what;
+  // Pair view: every listed pair exactly once, owned by the smaller id, and each full-list
+  // entry points at its pair from the right side.
+  ASSERT_EQ(l.pair_start.size(), s.n + 1) << what;
+  ASSERT_EQ(l.pi.size() % simd::W, 0u) << what;
+  ASSERT_EQ(l.delta.size(), l.pi.size()) << what;
+  std::size_t real_entries = 0;
+  for (std::size_t i = 0; i < s.n; ++i) {
+    real_entries += static_cast<std::size_t>(l.count[i]);
+    for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
+      const auto c = l.inc[static_cast<std::size_t>(k)];
+      const auto q = static_cast<std::size_t>(c >> 1);
+      const auto partner = l.j[static_cast<std::size_t>(k)];
+      ASSERT_LT(q, l.pairs()) << what;
+      const auto owner = (c & 1) ? partner : static_cast<std::int32_t>(i);
+      const auto other = (c & 1) ? static_cast<std::int32_t>(i) : partner;
+      ASSERT_EQ(l.pi[q], owner) << what << ": pair " << q;
+      ASSERT_EQ(l.pj[q], other) << what << ": pair " << q;
+      ASSERT_LT(s.id[static_cast<std::size_t>(owner)], s.id[static_cast<std::size_t>(other)]) << what;
+    }
+  }
+  ASSERT_EQ(2 * l.pairs(), real_entries) << what;
   std::size_t missed = 0, extra = 0, reported = 0;
   for (std::size_t i = 0; i < s.n; ++i) {
     // Segments start on a SIMD-width boundary and are padded with the ghost slot n.
@@ -476,7 +497,7 @@ std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> history_by_id
   std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> h;
   for (std::size_t i = 0; i < s.n; ++i)
     for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
-      const double d = l.delta[static_cast<std::size_t>(k)];
+      const double d = l.entry_delta(static_cast<std::size_t>(k));
       if (d != 0.0) h.emplace_back(s.id[i], s.id[static_cast<std::size_t>(l.j[static_cast<std::size_t>(k)])], std::bit_cast<std::uint64_t>(d));
     }
   std::sort(h.begin(), h.end());
