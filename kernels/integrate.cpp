@@ -37,7 +37,12 @@ double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     }
     double fx = s.fx[i], fy = s.fy[i], tq = s.tq[i];
     const double rw = E::rotation ? r * s.omega[i] : 0.0;
-    for (int w = 0; w < nw; ++w) {
+    // Most particles touch no wall: one test replaces the loop, which would only reset
+    // their wall histories.
+    const bool near = s.x[i] < r || s.x[i] > p.width - r || s.y[i] < r || s.y[i] > p.height - r;
+    if (!near)
+      for (int w = 0; w < nw; ++w) s.wall_delta[static_cast<std::size_t>(wall_index[w])][i] = 0.0;
+    for (int w = 0; near && w < nw; ++w) {
       const WallDef& d = defs[w];
       const double c = d.axis == 0 ? s.x[i] : s.y[i];
       const double dist = (c - d.origin) * d.sign;

@@ -49,13 +49,11 @@ inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) {
   for (std::size_t k = b; k < e; ++k) {
     const std::int32_t c = l.inc[k];
     const auto q = static_cast<std::size_t>(c >> 1);
-    if (c & 1) {
-      r.fx -= l.pfx[q];
-      r.fy -= l.pfy[q];
-    } else {
-      r.fx += l.pfx[q];
-      r.fy += l.pfy[q];
-    }
+    // +1 for the owner, -1 for the partner: multiplying by -1 is an exact negation, and
+    // a branch here would be mispredicted about half the time.
+    const double sign = static_cast<double>(1 - 2 * (c & 1));
+    r.fx += sign * l.pfx[q];
+    r.fy += sign * l.pfy[q];
     r.ft += l.pft[q];
   }
   return r;

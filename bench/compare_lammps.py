@@ -1,0 +1,155 @@
+#!/usr/bin/env python3
+"""Side-by-side benchmark: LAMMPS (Debian's `lammps`) against dempack on the paper scene.
+
+Runs both engines on the same initial states (../shared/peers/lammps/{mono,poly}.csv),
+alternating engine by engine inside each repeat so that machine noise hits both alike,
+and prints the median loop time, particle-steps per second and the ratio per scene and
+thread/rank count. Installs lammps with apt-get if it is missing.
+
+Differences that remain (see README, Performance): LAMMPS has one friction coefficient
+(dempack runs mu_s = mu_d = 0.5 here), its gran/hooke/history damping scales with the
+pair's effective mass (exact for monosized pairs; damping is negligible in this scene),
+and its LJ overlay also acts inside contact (dempack's attraction stops at contact).
+
+Usage: bench/compare_lammps.py [--repeats 3] [--threads 1,2] [--scenes mono-soft,...]
+                                [--steps 15000] [--out out/compare]
+"""
+import argparse
+import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PEERS = os.path.join(os.path.dirname(ROOT), "shared", "peers", "lammps")
+
+# scene: (LAMMPS -var settings, dempack scene file, dempack overrides, initial CSV)
+SCENES = {
+    "mono-soft": ([], "paper-mono-soft.toml", [], "mono"),
+    "mono-hard": (["kn", "1e12"], "paper-mono-hard.toml", [], "mono"),
+    "poly-soft": (["data", "poly.data"], "paper-poly-soft.toml", [], "poly"),
+    "poly-hard": (["data", "poly.data", "kn", "1e12"], "paper-poly-hard.toml", [], "poly"),
+    "mono-soft-lj": (["lj", "1"], "paper-mono-soft-eps10.toml", [], "mono"),
+}
+
+
+def ensure_lammps():
+    if shutil.which("lmp"):
+        return
+    print("compare: installing lammps (apt-get)", file=sys.stderr)
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    subprocess.run(["apt-get", "install", "-y", "-q", "lammps"], check=True, env=env)
+
+
+def run_lammps(scene, ranks, steps, workdir):
+    vars_ = SCENES[scene][0] + ["pstyle", "1", "steps", str(steps)]
+    args = ["lmp", "-nocite", "-in", "in.paper-calibrated", "-log", "run.log", "-screen", "none"]
+    for k in range(0, len(vars_), 2):
+        args += ["-var", vars_[k], vars_[k + 1]]
+    if ranks > 1:
+        args += ["-var", "procs", f"{ranks} 1 1"]
+        args = ["mpirun", "-np", str(ranks), "--bind-to", "core"] + args
+    env = dict(os.environ, OMP_NUM_THREADS="1", OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    subprocess.run(args, cwd=workdir, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = open(os.path.join(workdir, "run.log")).read()
+    m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", log)
+    if not m:
+        raise RuntimeError("no 'Loop time' line in the LAMMPS log")
+    lost = re.search(r"CHECK: final N = (\d+)", log)
+    return float(m.group(1)), int(m.group(4)), int(lost.group(1)) if lost else None
+
+
+def run_dempack(binary, scene, threads, steps, outdir):
+    _, scene_file, sets, csv = SCENES[scene]
+    args = [binary, "run", os.path.join(ROOT, "scenes", scene_file), "--threads", str(threads), "--quiet",
+            "--no-trajectory", "--out", outdir,
+            "--set", f"particles.csv={os.path.join(PEERS, csv + '.csv')}",
+            "--set", "contact.mu_s=0.5", "--set", "contact.mu_d=0.5",
+            "--set", "run.stop=duration", "--set", f"run.duration={steps} us"]
+    for s in sets:
+        args += ["--set", s]
+    subprocess.run(args, check=True, stdout=subprocess.DEVNULL)
+    j = json.load(open(os.path.join(outdir, "summary.json")))
+    loop = sum(j["phase_times_s"][k] for k in ("pair", "neighbor", "sort", "integrate"))
+    return loop, j["n_particles"], j["particles_outside_box"], j["threads"]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--steps", type=int, default=15000)
+    ap.add_argument("--out", default=os.path.join(ROOT, "out", "compare"))
+    ap.add_argument("--dempack", default=os.path.join(ROOT, "build", "dempack"))
+    a = ap.parse_args()
+    scenes = a.scenes.split(",")
+    for s in scenes:
+        if s not in SCENES:
+            sys.exit(f"compare: unknown scene '{s}' (known: {', '.join(SCENES)})")
+    threads = [int(t) for t in a.threads.split(",")]
+    if not os.path.exists(a.dempack):
+        sys.exit(f"compare: {a.dempack} not found: build first (scripts/build.sh)")
+    if not os.path.isdir(PEERS):
+        sys.exit(f"compare: the LAMMPS reference folder {PEERS} is missing")
+    ensure_lammps()
+    os.makedirs(a.out, exist_ok=True)
+    work = tempfile.mkdtemp(prefix="dempack-compare-")
+    for f in os.listdir(PEERS):
+        shutil.copy(os.path.join(PEERS, f), work)
+
+    times = {}  # (scene, threads, engine) -> [loop seconds]
+    info = {}
+    t0 = time.time()
+    total = a.repeats * len(scenes) * len(threads)
+    done = 0
+    for r in range(a.repeats):
+        for s in scenes:
+            for t in threads:
+                lt, n, kept = run_lammps(s, t, a.steps, work)
+                times.setdefault((s, t, "lammps"), []).append(lt)
+                dt, dn, outside, dthreads = run_dempack(a.dempack, s, t, a.steps, os.path.join(work, "dempack"))
+                times.setdefault((s, t, "dempack"), []).append(dt)
+                info[(s, t)] = {"n": n, "lammps_final_n": kept, "dempack_outside": outside, "dempack_threads": dthreads}
+                done += 1
+                print(f"compare: [{done}/{total}] repeat {r + 1} {s} x{t}: LAMMPS {lt:.2f} s, dempack {dt:.2f} s "
+                      f"({time.time() - t0:.0f} s elapsed)", file=sys.stderr)
+
+    rows = []
+    for s in scenes:
+        for t in threads:
+            lm = statistics.median(times[(s, t, "lammps")])
+            dm = statistics.median(times[(s, t, "dempack")])
+            n = info[(s, t)]["n"]
+            rows.append({"scene": s, "threads_or_ranks": t, "lammps_loop_s": lm, "dempack_loop_s": dm,
+                         "lammps_particle_steps_per_s": n * a.steps / lm, "dempack_particle_steps_per_s": n * a.steps / dm,
+                         "ratio": lm / dm, "repeats": a.repeats, **info[(s, t)]})
+    machine = subprocess.run(["uname", "-srm"], capture_output=True, text=True).stdout.strip()
+    cpu = ""
+    try:
+        cpu = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    header = (f"Measured {time.strftime('%Y-%m-%d')} on {cpu or 'unknown CPU'} ({os.cpu_count()} cores, {machine}); "
+              f"{a.steps} steps, median of {a.repeats} alternating repeats.")
+    lines = [header, "", "| scene | threads/ranks | LAMMPS loop (s) | dempack loop (s) | LAMMPS p-steps/s | dempack p-steps/s | dempack / LAMMPS |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['threads_or_ranks']} | {r['lammps_loop_s']:.2f} | {r['dempack_loop_s']:.2f} | "
+                     f"{r['lammps_particle_steps_per_s']:.3g} | {r['dempack_particle_steps_per_s']:.3g} | {r['ratio']:.2f}x |")
+    md = "\n".join(lines) + "\n"
+    print(md)
+    open(os.path.join(a.out, "compare.md"), "w").write(md)
+    json.dump({"header": header, "rows": rows, "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()}},
+              open(os.path.join(a.out, "compare.json"), "w"), indent=2)
+    print(f"compare: wrote {a.out}/compare.md and compare.json", file=sys.stderr)
+    shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
