@@ -1,6 +1,7 @@
 // The `dempack` command line: run, check.
 #include <CLI/CLI.hpp>
 
+#include <cstdio>
 #include <iostream>
 #include <string>
 #include <vector>
@@ -65,6 +66,11 @@ int main(int argc, char** argv) {
   analyze->add_option("run_dir", an.run_dir, "folder written by `dempack run`")->required();
   analyze->add_option("--frame", an.frame, "trajectory frame for the final-packing analyses (negative: from the end)");
   analyze->add_option("--margin", an.margin_m, "inner-box margin in m (default: the run's)");
+  analyze->add_option("--time", an.time_s, "analyse the frame nearest this time in s (instead of --frame)");
+  analyze->add_option("--dr", an.rdf_dr_m, "RDF ring width in m (default 0.1 um monosized, 1 um polydisperse)");
+  analyze->add_option("--rings", an.rdf_rings, "number of RDF rings (default 210 monosized, 21 polydisperse)");
+  analyze->add_option("--class-width", an.class_width_m, "radius class width in m (default 1 um)");
+  analyze->add_flag("--quiet", an.quiet, "no summary line");
 
   std::string plot_dir;
   auto* plot = app.add_subcommand("plot", "write PNG figures of a run or an ensemble folder (matplotlib)");
@@ -127,7 +133,11 @@ int main(int argc, char** argv) {
     if (*plot) return run_plot_script("dempack_plot.py", {plot_dir});
     if (*snapshot) {
       std::vector<std::string> a = {snap_dir};
-      if (snap_time >= 0) a.insert(a.end(), {"--time", std::to_string(snap_time)});
+      if (snap_time >= 0) {
+        char t[32];
+        std::snprintf(t, sizeof t, "%.9g", snap_time);
+        a.insert(a.end(), {"--time", t});
+      }
       if (!snap_out.empty()) a.insert(a.end(), {"--out", snap_out});
       return run_plot_script("dempack_snapshot.py", a);
     }
