@@ -3,6 +3,8 @@
 // frame, chooses the SPEC defaults, and writes analysis.json / analysis.h5.
 #include "analysis/analyze.hpp"
 
+#include "runtime/h5util.hpp"
+
 #include <hdf5.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -33,123 +35,19 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-// ---- a tiny HDF5 writer (RAII ids, every failure throws naming the object) ----------
-
-class H5Id {
- public:
-  using Closer = herr_t (*)(hid_t);
-  H5Id(hid_t id, Closer closer) : id_(id), closer_(closer) {}
-  H5Id(const H5Id&) = delete;
-  H5Id& operator=(const H5Id&) = delete;
-  ~H5Id() {
-    if (id_ >= 0) closer_(id_);
-  }
-  hid_t get() const { return id_; }
-  herr_t close() {
-    const herr_t status = id_ >= 0 ? closer_(id_) : 0;
-    id_ = H5I_INVALID_HID;
-    return status;
-  }
-
- private:
-  hid_t id_;
-  Closer closer_;
-};
-
-class QuietHdf5 {  // HDF5 prints its error stack itself unless told not to
- public:
-  QuietHdf5() {
-    H5Eget_auto2(H5E_DEFAULT, &func_, &data_);
-    H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  }
-  ~QuietHdf5() { H5Eset_auto2(H5E_DEFAULT, func_, data_); }
-  QuietHdf5(const QuietHdf5&) = delete;
-  QuietHdf5& operator=(const QuietHdf5&) = delete;
-
- private:
-  H5E_auto2_t func_ = nullptr;
-  void* data_ = nullptr;
-};
-
-class H5Out {
- public:
-  explicit H5Out(std::string path)
-      : path_(std::move(path)),
-        file_(H5Fcreate(path_.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose),
-        links_(H5Pcreate(H5P_LINK_CREATE), H5Pclose) {
-    if (file_.get() < 0) fail("cannot create the file");
-    if (links_.get() < 0 || H5Pset_create_intermediate_group(links_.get(), 1) < 0)
-      fail("cannot set up group creation");
-  }
-
-  void doubles(const std::string& name, const std::vector<double>& v, const char* unit) {
-    write(name, v.data(), v.size(), H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, unit);
-  }
-  void counts(const std::string& name, const std::vector<std::size_t>& v) {
-    std::vector<unsigned long long> u(v.begin(), v.end());
-    write(name, u.data(), u.size(), H5T_STD_U64LE, H5T_NATIVE_ULLONG, nullptr);
-  }
-  void attribute(const std::string& object, const std::string& name, double value) {
-    H5Id obj(H5Oopen(file_.get(), object.c_str(), H5P_DEFAULT), H5Oclose);
-    if (obj.get() < 0) fail("cannot open '" + object + "'");
-    H5Id space(H5Screate(H5S_SCALAR), H5Sclose);
-    H5Id attr(H5Acreate2(obj.get(), name.c_str(), H5T_IEEE_F64LE, space.get(), H5P_DEFAULT,
-                         H5P_DEFAULT),
-              H5Aclose);
-    if (attr.get() < 0 || H5Awrite(attr.get(), H5T_NATIVE_DOUBLE, &value) < 0)
-      fail("cannot write attribute '" + name + "' of '" + object + "'");
-  }
-  void group(const std::string& name) {
-    H5Id g(H5Gcreate2(file_.get(), name.c_str(), links_.get(), H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
-    if (g.get() < 0) fail("cannot create group '" + name + "'");
-  }
-  void close() {
-    if (file_.close() < 0) fail("cannot close (write) the file");
-  }
-
- private:
-  [[noreturn]] void fail(const std::string& what) const {
-    throw std::runtime_error("HDF5 file '" + path_ + "': " + what);
-  }
-  void write(const std::string& name, const void* data, std::size_t n, hid_t file_type,
-             hid_t memory_type, const char* unit) {
-    const hsize_t dims[1] = {static_cast<hsize_t>(n)};
-    H5Id space(H5Screate_simple(1, dims, nullptr), H5Sclose);
-    H5Id set(H5Dcreate2(file_.get(), name.c_str(), file_type, space.get(), links_.get(),
-                        H5P_DEFAULT, H5P_DEFAULT),
-             H5Dclose);
-    if (set.get() < 0) fail("cannot create dataset '" + name + "'");
-    if (n > 0 && H5Dwrite(set.get(), memory_type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data) < 0)
-      fail("cannot write dataset '" + name + "'");
-    if (unit) {
-      H5Id type(H5Tcopy(H5T_C_S1), H5Tclose);
-      H5Tset_size(type.get(), std::max<std::size_t>(1, std::strlen(unit)));
-      H5Id aspace(H5Screate(H5S_SCALAR), H5Sclose);
-      H5Id attr(H5Acreate2(set.get(), "unit", type.get(), aspace.get(), H5P_DEFAULT, H5P_DEFAULT),
-                H5Aclose);
-      if (attr.get() < 0 || H5Awrite(attr.get(), type.get(), unit) < 0)
-        fail("cannot write the unit of '" + name + "'");
-    }
-  }
-
-  std::string path_;
-  H5Id file_;
-  H5Id links_;
-};
-
 // A string attribute of /parameters (variable or fixed length), or "" when absent.
 std::string read_parameter_string(const std::string& path, const char* name) {
-  QuietHdf5 quiet;
-  H5Id file(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+  h5::H5Quiet quiet;
+  h5::H5Id file(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
   if (file.get() < 0) return {};
   if (H5Lexists(file.get(), "parameters", H5P_DEFAULT) <= 0) return {};
-  H5Id group(H5Gopen2(file.get(), "parameters", H5P_DEFAULT), H5Gclose);
+  h5::H5Id group(H5Gopen2(file.get(), "parameters", H5P_DEFAULT), H5Gclose);
   if (group.get() < 0 || H5Aexists(group.get(), name) <= 0) return {};
-  H5Id attr(H5Aopen(group.get(), name, H5P_DEFAULT), H5Aclose);
-  H5Id type(H5Aget_type(attr.get()), H5Tclose);
+  h5::H5Id attr(H5Aopen(group.get(), name, H5P_DEFAULT), H5Aclose);
+  h5::H5Id type(H5Aget_type(attr.get()), H5Tclose);
   if (attr.get() < 0 || type.get() < 0 || H5Tget_class(type.get()) != H5T_STRING) return {};
   if (H5Tis_variable_str(type.get()) > 0) {
-    H5Id memory(H5Tcopy(H5T_C_S1), H5Tclose);
+    h5::H5Id memory(H5Tcopy(H5T_C_S1), H5Tclose);
     H5Tset_size(memory.get(), H5T_VARIABLE);
     char* text = nullptr;
     if (H5Aread(attr.get(), memory.get(), &text) < 0 || !text) return {};
@@ -210,7 +108,7 @@ json rdf_json(const analysis::Rdf& rdf, double diameter, double window) {
   return json{{"references", rdf.references}, {"peaks", peaks}};
 }
 
-void write_rdf(H5Out& h5, const std::string& base, const analysis::Rdf& rdf) {
+void write_rdf(h5::H5Out& h5, const std::string& base, const analysis::Rdf& rdf) {
   h5.doubles(base + "/r", rdf.r, "m");
   h5.counts(base + "/count", rdf.count);
   h5.doubles(base + "/g", rdf.g, "1");
@@ -377,8 +275,8 @@ int analyze(const AnalyzeOptions& opt) {
   const fs::path h5_path = dir / "analysis.h5";
   const fs::path h5_tmp = dir / "analysis.h5.tmp";
   try {
-    QuietHdf5 quiet;
-    H5Out h5(h5_tmp.string());
+    h5::H5Quiet quiet;
+    h5::H5Out h5(h5_tmp.string());
     h5.group("/frame");
     h5.attribute("/frame", "index", static_cast<double>(index));
     h5.attribute("/frame", "step", static_cast<double>(frame.step));

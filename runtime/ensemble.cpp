@@ -18,6 +18,8 @@
 //    written to a temporary name and renamed.
 #include "runtime/ensemble.hpp"
 
+#include "runtime/h5util.hpp"
+
 #include <fcntl.h>
 #include <hdf5.h>
 #include <sched.h>
@@ -232,53 +234,16 @@ std::string identity_mismatch(const json& a, const json& b) {
 
 // ---- HDF5 (ensemble.h5 and the observable names of a trajectory) ----------------
 
-class H5Id {
- public:
-  using Closer = herr_t (*)(hid_t);
-  H5Id(hid_t id, Closer c, const std::string& what) : id_(id), closer_(c) {
-    if (id_ < 0) throw std::runtime_error(what);
-  }
-  H5Id(const H5Id&) = delete;
-  H5Id& operator=(const H5Id&) = delete;
-  ~H5Id() {
-    if (id_ >= 0) closer_(id_);
-  }
-  hid_t get() const { return id_; }
-  herr_t close() {
-    const herr_t s = id_ >= 0 ? closer_(id_) : 0;
-    id_ = -1;
-    return s;
-  }
-
- private:
-  hid_t id_;
-  Closer closer_;
-};
-
-class H5Quiet {
- public:
-  H5Quiet() {
-    H5Eget_auto2(H5E_DEFAULT, &func_, &data_);
-    H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  }
-  ~H5Quiet() { H5Eset_auto2(H5E_DEFAULT, func_, data_); }
-  H5Quiet(const H5Quiet&) = delete;
-  H5Quiet& operator=(const H5Quiet&) = delete;
-
- private:
-  H5E_auto2_t func_ = nullptr;
-  void* data_ = nullptr;
-};
-
 std::vector<std::string> observable_names(const fs::path& traj) {
   std::vector<std::string> names;
-  H5Quiet quiet;
+  h5::H5Quiet quiet;
   const std::string p = traj.string();
-  H5Id file(H5Fopen(p.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose, "cannot open " + p);
+  h5::H5Id file(H5Fopen(p.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+  if (file.get() < 0) throw std::runtime_error("cannot open " + p);
   if (H5Lexists(file.get(), "observables", H5P_DEFAULT) <= 0) return names;
-  H5Id group(H5Gopen2(file.get(), "observables", H5P_DEFAULT), H5Gclose, "cannot open /observables in " + p);
+  h5::H5Id group(H5Gopen2(file.get(), "observables", H5P_DEFAULT), H5Gclose);
   H5G_info_t info;
-  if (H5Gget_info(group.get(), &info) < 0) throw std::runtime_error("cannot list /observables in " + p);
+  if (group.get() < 0 || H5Gget_info(group.get(), &info) < 0) throw std::runtime_error("cannot list /observables in " + p);
   for (hsize_t i = 0; i < info.nlinks; ++i) {
     const ssize_t len = H5Lget_name_by_idx(group.get(), ".", H5_INDEX_NAME, H5_ITER_INC, i, nullptr, 0, H5P_DEFAULT);
     if (len <= 0) continue;
@@ -289,53 +254,6 @@ std::vector<std::string> observable_names(const fs::path& traj) {
   }
   return names;
 }
-
-class H5Out {
- public:
-  explicit H5Out(const std::string& path)
-      : path_(path), file_(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose,
-                           "cannot create HDF5 file " + path) {}
-  hid_t root() const { return file_.get(); }
-  hid_t group(hid_t parent, const std::string& name) {
-    groups_.push_back(std::make_unique<H5Id>(H5Gcreate2(parent, name.c_str(), H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT),
-                                             H5Gclose, path_ + ": cannot create group " + name));
-    return groups_.back()->get();
-  }
-  void dataset(hid_t parent, const std::string& name, const std::vector<double>& v) {
-    write(parent, name, H5T_IEEE_F64LE, H5T_NATIVE_DOUBLE, v.data(), v.size());
-  }
-  void dataset(hid_t parent, const std::string& name, const std::vector<std::int64_t>& v) {
-    write(parent, name, H5T_STD_I64LE, H5T_NATIVE_INT64, v.data(), v.size());
-  }
-  void string_attribute(hid_t object, const std::string& name, const std::string& value) {
-    const std::string what = path_ + ": cannot write attribute " + name;
-    H5Id type(H5Tcopy(H5T_C_S1), H5Tclose, what);
-    if (H5Tset_size(type.get(), std::max<std::size_t>(1, value.size() + 1)) < 0) throw std::runtime_error(what);
-    H5Id space(H5Screate(H5S_SCALAR), H5Sclose, what);
-    H5Id attr(H5Acreate2(object, name.c_str(), type.get(), space.get(), H5P_DEFAULT, H5P_DEFAULT), H5Aclose, what);
-    std::vector<char> buf(value.begin(), value.end());
-    buf.push_back('\0');
-    if (H5Awrite(attr.get(), type.get(), buf.data()) < 0) throw std::runtime_error(what);
-  }
-  void close() {
-    groups_.clear();
-    if (file_.close() < 0) throw std::runtime_error("cannot close HDF5 file " + path_);
-  }
-
- private:
-  void write(hid_t parent, const std::string& name, hid_t file_type, hid_t mem_type, const void* data, std::size_t n) {
-    const std::string what = path_ + ": cannot write dataset " + name;
-    const hsize_t dims[1] = {n};
-    H5Id space(H5Screate_simple(1, dims, nullptr), H5Sclose, what);
-    H5Id set(H5Dcreate2(parent, name.c_str(), file_type, space.get(), H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Dclose,
-             what);
-    if (n > 0 && H5Dwrite(set.get(), mem_type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data) < 0) throw std::runtime_error(what);
-  }
-
-  std::string path_;
-  H5Id file_;
-  std::vector<std::unique_ptr<H5Id>> groups_;
-};
 
 // ---- statistics -----------------------------------------------------------------
 
@@ -558,23 +476,21 @@ int aggregate(const fs::path& dir, bool quiet) {
     const fs::path final_path = dir / "ensemble.h5";
     const fs::path tmp = final_path.string() + ".tmp-" + std::to_string(::getpid());
     try {
-      H5Quiet quiet_h5;
-      H5Out h5(tmp.string());
-      h5.string_attribute(h5.root(), "scene", scene_name);
-      h5.string_attribute(h5.root(), "version", DEMPACK_VERSION);
-      const hid_t sg = h5.group(h5.root(), "series");
+      h5::H5Quiet quiet_h5;
+      h5::H5Out h5(tmp.string());
+      h5.string_attribute("/", "scene", scene_name);
+      h5.string_attribute("/", "version", DEMPACK_VERSION);
       for (const auto& [name, c] : columns) {
-        const hid_t g = h5.group(sg, name);
-        h5.dataset(g, "time", c.time);
-        h5.dataset(g, "mean", c.mean);
-        h5.dataset(g, "sem", c.sem);
-        h5.dataset(g, "n", c.n);
+        const std::string g = "/series/" + name;
+        h5.doubles(g + "/time", c.time, "s");
+        h5.doubles(g + "/mean", c.mean, nullptr);
+        h5.doubles(g + "/sem", c.sem, nullptr);
+        h5.int64s(g + "/n", c.n);
       }
-      const hid_t fg = h5.group(h5.root(), "finals");
       std::vector<std::int64_t> seed_col;
       for (const auto& d : done) seed_col.push_back(static_cast<std::int64_t>(d.seed));
-      h5.dataset(fg, "seed", seed_col);
-      for (const auto& k : keys) h5.dataset(fg, k, finals[k]);
+      h5.int64s("/finals/seed", seed_col);
+      for (const auto& k : keys) h5.doubles("/finals/" + k, finals[k], nullptr);
       h5.close();
     } catch (...) {
       fs::remove(tmp, ec);
