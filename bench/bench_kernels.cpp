@@ -99,7 +99,8 @@ void BM_NeighborBuild(benchmark::State& st) {
   pol.height = p.scene.height;
   pol.r_max = p.scene.radius_max;
   tbb::task_arena arena(static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1)));
-  for (auto _ : st) arena.execute([&] { rebuild_neighbors(s, l, pol, false); });
+  NeighborScratch scratch;  // as in the engine: buffers reused between builds
+  for (auto _ : st) arena.execute([&] { rebuild_neighbors(s, l, pol, false, scratch); });
   st.counters["particles_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
 }

@@ -33,6 +33,8 @@ struct ClassGrid {
   int nx = 1, ny = 1;
   std::vector<std::int32_t> cell_start;  // nx*ny + 1
   std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot in a cell
+  std::vector<double> ix, iy, ir;        // positions and radii of `items`, contiguous per cell
+  std::vector<std::int64_t> iid;         // ids of `items`
 };
 
 struct Search {
@@ -117,13 +119,31 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
     const auto k = static_cast<std::size_t>(cls[i]);
     se.grids[k].items[static_cast<std::size_t>(fill[k][static_cast<std::size_t>(cell_of[i])]++)] = static_cast<std::int32_t>(i);
   }
+  for (auto& g : se.grids) {
+    const std::size_t m = g.items.size();
+    g.ix.resize(m);
+    g.iy.resize(m);
+    g.ir.resize(m);
+    g.iid.resize(m);
+    for (std::size_t k = 0; k < m; ++k) {
+      const auto j = static_cast<std::size_t>(g.items[k]);
+      g.ix[k] = s.x[j];
+      g.iy[k] = s.y[j];
+      g.ir[k] = s.r[j];
+      g.iid[k] = s.id[j];
+    }
+  }
   return se;
 }
 
-// Calls f(j) for every slot j != i of every class within i's reach of that class.
-template <class F>
-inline void for_candidates(const Search& se, const ParticleStore& s, const ListPolicy& p, std::size_t i, F&& f) {
+// Appends (partner id, slot) of every listed partner j != i, from every class within i's
+// reach of that class. The test runs on the grid's contiguous copies with a branchless
+// append, so scanning a cell costs a few loads per candidate and no mispredicted branch.
+inline void collect_partners(const Search& se, const ParticleStore& s, const ListPolicy& p, std::size_t i,
+                             std::vector<std::pair<std::int64_t, std::int32_t>>& out) {
   const double xi = s.x[i], yi = s.y[i], ri = s.r[i];
+  const std::int64_t me = s.id[i];
+  const double f = p.attraction ? p.cutoff_factor : 1.0;
   for (const ClassGrid& g : se.grids) {
     if (g.items.empty()) continue;
     const double reach = pair_cut(p, ri + g.rmax);
@@ -134,18 +154,26 @@ inline void for_candidates(const Search& se, const ParticleStore& s, const ListP
     const int cy1 = std::min(g.ny - 1, static_cast<int>(std::floor((yi + reach - g.y0) / g.c)));
     for (int cy = cy0; cy <= cy1; ++cy) {
       const double ylo = g.y0 + cy * g.c, yhi = ylo + g.c;
-      const double dy = std::max({0.0, ylo - yi, yi - yhi});
-      if (dy * dy > reach2) continue;
-      for (int cx = cx0; cx <= cx1; ++cx) {
-        const double xlo = g.x0 + cx * g.c, xhi = xlo + g.c;
-        const double dx = std::max({0.0, xlo - xi, xi - xhi});
-        if (dx * dx + dy * dy > reach2) continue;
-        const auto c = static_cast<std::size_t>(cy * g.nx + cx);
-        for (std::int32_t k = g.cell_start[c]; k < g.cell_start[c + 1]; ++k) {
-          const std::int32_t j = g.items[static_cast<std::size_t>(k)];
-          if (static_cast<std::size_t>(j) != i) f(j);
-        }
+      const double dyc = std::max({0.0, ylo - yi, yi - yhi});
+      if (dyc * dyc > reach2) continue;
+      // Cells of a row within reach are those overlapping [xi - hw, xi + hw]; they form one
+      // contiguous range of items. hw is inflated by a rounding margin, so no cell that
+      // can hold a listed partner is ever left out.
+      const double hw = std::sqrt(reach2 - dyc * dyc) * (1.0 + 1e-12) + 1e-18;
+      const int a = std::max(cx0, static_cast<int>(std::floor((xi - hw - g.x0) / g.c)));
+      const int b = std::min(cx1, static_cast<int>(std::floor((xi + hw - g.x0) / g.c)));
+      if (a > b) continue;
+      const auto k0 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + a)]);
+      const auto k1 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + b) + 1]);
+      std::size_t w = out.size();
+      out.resize(w + (k1 - k0));
+      for (std::size_t k = k0; k < k1; ++k) {
+        const double dx = g.ix[k] - xi, dy = g.iy[k] - yi;
+        const double c = f * (ri + g.ir[k]) + p.skin;
+        out[w] = {g.iid[k], g.items[k]};
+        w += (dx * dx + dy * dy < c * c) & (g.iid[k] != me);
       }
+      out.resize(w);
     }
   }
 }
@@ -191,10 +219,12 @@ std::uint32_t morton_key(int cx, int cy) {
 }
 
 std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy& p) {
-  // Cells of the smallest pair's list cutoff over the box (positions outside are clamped).
+  // Cells of half the smallest pair's list cutoff, the cell size of the finest class grid,
+  // so that a grid cell's particles sit close together in memory (positions outside the
+  // box are clamped).
   double rmin = s.n ? s.r[0] : 0.0;
   for (std::size_t i = 1; i < s.n; ++i) rmin = std::min(rmin, s.r[i]);
-  const double c = std::max(pair_cut(p, 2.0 * rmin), 1e-300);
+  const double c = std::max(0.5 * pair_cut(p, 2.0 * rmin), 1e-300);
   const int nx = std::min(1 << 16, std::max(1, static_cast<int>(p.width / c) + 1));
   const int ny = std::min(1 << 16, std::max(1, static_cast<int>(p.height / c) + 1));
   auto cell = [&](double v, int nmax) {
@@ -247,9 +277,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     out.counts.resize(i1 - i0);
     for (std::size_t i = i0; i < i1; ++i) {
       const std::size_t first = out.items.size();
-      for_candidates(se, s, p, i, [&](std::int32_t j) {
-        if (listed(s, p, i, static_cast<std::size_t>(j))) out.items.emplace_back(s.id[static_cast<std::size_t>(j)], j);
-      });
+      collect_partners(se, s, p, i, out.items);
       sort_by_id(out.items.data() + first, out.items.data() + out.items.size());
       out.counts[i - i0] = static_cast<std::int32_t>(out.items.size() - first);
     }
@@ -280,13 +308,13 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   const auto npairs = static_cast<std::size_t>(list.pair_start[n]);
   const std::size_t npad = (npairs + simd::W - 1) / simd::W * simd::W;
   list.j.assign(total, static_cast<std::int32_t>(n));
-  list.inc.assign(total, 0);
+  list.inc.resize(total);  // every real entry is written below; padding entries are never read
   list.pi.assign(npad, static_cast<std::int32_t>(n));
   list.pj.assign(npad, 0);
   list.delta.assign(npad, 0.0);
-  list.pfx.assign(npad, 0.0);
-  list.pfy.assign(npad, 0.0);
-  list.pft.assign(npad, 0.0);
+  list.pfx.resize(npad);  // results: written by every evaluation before they are read
+  list.pfy.resize(npad);
+  list.pft.resize(npad);
 
   // Full list and owned pairs, with history from the old pair list.
   tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
@@ -317,23 +345,21 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       r += cnt;
     }
   });
-  // Entries whose pair is owned by the partner: find it in the partner's owned range.
-  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
-    const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
-    for (std::size_t i = i0; i < i1; ++i) {
-      const auto base = static_cast<std::size_t>(list.start[i]);
-      const std::int64_t me = s.id[i];
-      for (std::size_t e = 0; e < static_cast<std::size_t>(own[i]); ++e) {
-        const auto jj = static_cast<std::size_t>(list.j[base + e]);
-        const auto jb = static_cast<std::size_t>(list.start[jj]);
-        const auto* lo = list.j.data() + jb + own[jj];
-        const auto* hi = list.j.data() + jb + list.count[jj];
-        const auto* at = std::lower_bound(lo, hi, me, [&](std::int32_t slot, std::int64_t v) { return s.id[static_cast<std::size_t>(slot)] < v; });
-        const auto q = static_cast<std::size_t>(list.pair_start[jj]) + static_cast<std::size_t>(at - lo);
-        list.inc[base + e] = static_cast<std::int32_t>(2 * q + 1);
+  // Entries whose pair is owned by the partner. Visiting owners in ascending id hands
+  // every particle its partner-owned pairs in ascending owner id, which is exactly the
+  // order of its full-list entries before `own`: a running position per particle
+  // suffices, no search.
+  {
+    auto& pos = scratch.pos;
+    pos.assign(n, 0);
+    for (std::size_t k = 0; k < n; ++k) {
+      const auto a = static_cast<std::size_t>(s.slot_of_id[k]);
+      for (auto q = static_cast<std::size_t>(list.pair_start[a]); q < static_cast<std::size_t>(list.pair_start[a + 1]); ++q) {
+        const auto b = static_cast<std::size_t>(list.pj[q]);
+        list.inc[static_cast<std::size_t>(list.start[b]) + static_cast<std::size_t>(pos[b]++)] = static_cast<std::int32_t>(2 * q + 1);
       }
     }
-  });
+  }
   // A pair with history that dropped out of the list had separated (its delta would be
   // reset at the next evaluation anyway), so nothing is lost.
   std::copy(s.x.begin(), s.x.end(), s.x_ref.begin());

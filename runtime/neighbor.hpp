@@ -82,6 +82,7 @@ struct NeighborScratch {
   };
   std::vector<Block> blocks;
   std::vector<std::int32_t> own;
+  std::vector<std::int32_t> pos;
   std::vector<std::int64_t> old_id;
   std::vector<std::int32_t> old_slot_of_id;
 };
