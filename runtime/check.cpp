@@ -130,10 +130,13 @@ CheckReport check_scene(const SceneConfig& sc) {
     r.impact_overlap = std::max({eq, ls, wall});
     std::string val = "equal small pair " + pct(eq) + ", small on wall " + pct(wall);
     if (rmax > rmin) val += ", large on small " + pct(ls);
-    r.items.push_back({"impact overlap / R (fall from the lid)", val, "v = sqrt(2 g H) = " + fmt(v) + " m/s"});
-    if (r.impact_overlap > 1.0)
-      r.warnings.push_back("impact overlaps may exceed the smaller radius (" + pct(r.impact_overlap) +
-                           "): the engine's overlap guard may stop the run");
+    r.items.push_back({"impact overlap / R (fall from the lid)", val,
+                       "two-body estimate, v = sqrt(2 g H) = " + fmt(v) +
+                           " m/s; a column or cluster landing on a small disk presses it deeper"});
+    if (r.impact_overlap > 0.5 * sc.max_overlap_fraction)
+      r.warnings.push_back("two-body impact overlaps reach " + pct(r.impact_overlap) +
+                           " of the smaller radius, and multi-body impacts go deeper: the overlap guard (run.max_overlap_fraction = " +
+                           pct(sc.max_overlap_fraction) + ") may stop the run");
   }
 
   // Attraction: peak force at (sigma/d)^6 = 7/26, relative to the weight.
