@@ -56,6 +56,16 @@ int main(int argc, char** argv) {
   run->add_flag("--quiet", run_opt.quiet, "no progress output");
   run->add_flag("--force", run_opt.force, "run even if the scene check refuses the scene");
   run->add_flag("--no-trajectory", no_traj, "write summary.json only");
+  run->add_option("--checkpoint-every", run_opt.checkpoint_every,
+                  "write DIR/checkpoint.bin every T seconds of simulated time (atomic; the previous one is kept as "
+                  "checkpoint.prev.bin); SIGINT/SIGTERM always write one")
+      ->check(CLI::NonNegativeNumber);
+  std::string resume_dir;
+  run->add_option("--resume", resume_dir,
+                  "continue the interrupted run in DIR from its checkpoint (no SCENE; bit-identical to an "
+                  "uninterrupted run, any --threads)");
+  // `run --resume DIR` has no scene: the positional is only required without --resume.
+  run->get_option("scene")->required(false);
 
   SceneArgs check_args;
   auto* check = app.add_subcommand("check", "print the derived numbers of a scene; exit 3 if it would be refused");
@@ -118,6 +128,19 @@ int main(int argc, char** argv) {
 
   try {
     if (*run) {
+      run_opt.handle_signals = true;
+      if (!resume_dir.empty()) {
+        if (!run_args.path.empty() || !run_args.sets.empty() || run_args.seed >= 0 || !out_dir.empty() || no_traj ||
+            run_opt.force)
+          throw SceneError("run --resume DIR takes no SCENE, --set, --seed, --out, --no-trajectory or --force: "
+                           "the run continues with the settings recorded in its checkpoint");
+        run_opt.out_dir = resume_dir;
+        if (run->count("--checkpoint-every") == 0) run_opt.checkpoint_every = -1.0;  // keep the original interval
+        return resume_run(run_opt).exit_code;
+      }
+      if (run_args.path.empty()) throw SceneError("run: a scene file is required (or --resume DIR)");
+      run_opt.scene_overrides = run_args.sets;
+      if (run_args.seed >= 0) run_opt.scene_overrides.push_back("particles.seed=" + std::to_string(run_args.seed));
       const SceneConfig sc = load(run_args);
       run_opt.out_dir = out_dir.empty() ? "out/" + sc.name + "-s" + std::to_string(sc.seed) : out_dir;
       run_opt.write_trajectory = !no_traj;

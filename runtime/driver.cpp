@@ -1,8 +1,10 @@
 #include "runtime/driver.hpp"
 
+#include <signal.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -14,6 +16,7 @@
 #include "analysis/observables.hpp"
 #include "dempack_build_info.hpp"
 #include "runtime/check.hpp"
+#include "runtime/checkpoint.hpp"
 #include "runtime/h5md.hpp"
 
 namespace dempack {
@@ -79,12 +82,111 @@ double inner_margin(const SceneConfig& sc, double rmax) {
   return sc.inner_margin > 0.0 ? sc.inner_margin : 4.0 * 2.0 * rmax;
 }
 
+// SIGINT/SIGTERM: the handler only records the signal; the run loop looks at it between
+// chunks of at most kSignalChunk steps.
+std::atomic<int> g_signal{0};
+constexpr std::int64_t kSignalChunk = 200;
+extern "C" void on_stop_signal(int sig) { g_signal.store(sig, std::memory_order_relaxed); }
+
+class SignalGuard {
+ public:
+  explicit SignalGuard(bool on) : on_(on) {
+    if (!on_) return;
+    g_signal.store(0);
+    struct sigaction sa {};
+    sa.sa_handler = on_stop_signal;
+    sigemptyset(&sa.sa_mask);
+    sa.sa_flags = 0;
+    sigaction(SIGINT, &sa, &old_int_);
+    sigaction(SIGTERM, &sa, &old_term_);
+  }
+  ~SignalGuard() {
+    if (!on_) return;
+    sigaction(SIGINT, &old_int_, nullptr);
+    sigaction(SIGTERM, &old_term_, nullptr);
+  }
+  SignalGuard(const SignalGuard&) = delete;
+  SignalGuard& operator=(const SignalGuard&) = delete;
+
+ private:
+  bool on_;
+  struct sigaction old_int_ {}, old_term_ {};
+};
+
+std::string read_text(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+// The first step at or after the next multiple of `every` seconds, strictly after `s`.
+std::int64_t next_checkpoint_step(std::int64_t s, double every, double dt) {
+  const double k = std::floor(static_cast<double>(s) * dt / every * (1.0 + 1e-12) + 1e-9) + 1.0;
+  const auto at = static_cast<std::int64_t>(std::ceil(k * every / dt - 1e-6));
+  return std::max(at, s + 1);
+}
+
+RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoint* resume);
+
 }  // namespace
 
-RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
+RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) { return run_core(sc, opt, nullptr); }
+
+RunOutcome resume_run(const RunOptions& opt) {
+  RunOutcome out;
+  const fs::path dir(opt.out_dir);
+  LoadedCheckpoint loaded;
+  try {
+    loaded = load_checkpoint(dir);
+  } catch (const CheckpointError& e) {
+    std::cerr << "dempack: cannot resume: " << e.what() << '\n';
+    out.exit_code = kExitBadInput;
+    return out;
+  }
+  for (const auto& r : loaded.refused) std::cerr << "dempack: warning: refused " << r << "; using " << loaded.path << '\n';
+  Checkpoint& ck = loaded.checkpoint;
+  if (const std::string why = build_mismatch(ck.meta); !why.empty()) {
+    std::cerr << "dempack: cannot resume from " << loaded.path << ": " << why << '\n';
+    out.exit_code = kExitBadInput;
+    return out;
+  }
+  if (ck.meta.scene_abs.empty()) {
+    std::cerr << "dempack: cannot resume from " << loaded.path << ": the run was not started from a scene file\n";
+    out.exit_code = kExitBadInput;
+    return out;
+  }
+  SceneConfig sc;
+  try {
+    sc = parse_scene(ck.meta.scene_text, ck.meta.scene_abs, ck.meta.overrides);
+  } catch (const SceneError& e) {
+    std::cerr << "dempack: cannot resume: the recorded scene no longer loads: " << e.what() << '\n';
+    out.exit_code = kExitBadInput;
+    return out;
+  }
+  sc.source_path = ck.meta.scene_file;
+  if (scene_fingerprint(sc) != ck.meta.scene_fingerprint) {
+    std::cerr << "dempack: cannot resume from " << loaded.path << ": the scene " << ck.meta.scene_abs
+              << " (or a file it includes) changed since the run started; results would differ\n";
+    out.exit_code = kExitBadInput;
+    return out;
+  }
+  if (!opt.quiet) std::cerr << "dempack: resuming " << dir.string() << " at step " << ck.engine.steps << " from " << loaded.path << '\n';
+  RunOptions o = opt;
+  o.force = ck.driver.force;
+  o.write_trajectory = ck.driver.write_trajectory;
+  o.engine.deterministic = ck.driver.deterministic;
+  o.scene_overrides = ck.meta.overrides;
+  if (o.checkpoint_every < 0) o.checkpoint_every = ck.driver.checkpoint_every;
+  return run_core(sc, o, &ck);
+}
+
+namespace {
+
+RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoint* resume) {
   RunOutcome out;
   const CheckReport check = check_scene(sc);
-  if (!check.ok()) {
+  if (!check.ok() && !resume) {
     for (const auto& e : check.errors) std::cerr << (opt.force ? "warning (forced): " : "dempack: refused: ") << e << '\n';
     if (!opt.force) {
       std::cerr << "dempack: `dempack check " << sc.source_path << "` explains the numbers; --force runs anyway\n";
@@ -103,20 +205,31 @@ RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
     return out;
   }
   fs::remove(dir / "summary.json", ec);  // a stale summary must not mark this run complete
+  if (!resume)  // checkpoints of an earlier run in this folder must not be resumed into this one
+    for (const char* f : {"checkpoint.bin", "checkpoint.prev.bin", "checkpoint.tmp"}) fs::remove(dir / f, ec);
+  SignalGuard signals(opt.handle_signals);
 
   const auto wall0 = Clock::now();
   std::unique_ptr<Simulation> sim_ptr;
   try {
-    sim_ptr = std::make_unique<Simulation>(sc, opt.engine);
+    sim_ptr = resume ? std::make_unique<Simulation>(sc, resume->engine, opt.engine) : std::make_unique<Simulation>(sc, opt.engine);
   } catch (const SimulationError& e) {
-    std::cerr << "dempack: invalid initial state: " << e.what() << '\n';
+    std::cerr << "dempack: " << (resume ? "cannot restore the checkpoint: " : "invalid initial state: ") << e.what() << '\n';
     out.exit_code = kExitSimulationError;
     return out;
   }
   Simulation& sim = *sim_ptr;
   const std::size_t n = sim.store().n;
   std::unique_ptr<H5mdWriter> traj;
-  if (opt.write_trajectory) {
+  if (opt.write_trajectory && resume) {
+    try {
+      traj = H5mdWriter::reopen((dir / "trajectory.h5").string(), n, resume->driver.frames, resume->driver.samples);
+    } catch (const std::exception& e) {
+      std::cerr << "dempack: cannot resume: " << e.what() << '\n';
+      out.exit_code = kExitBadInput;
+      return out;
+    }
+  } else if (opt.write_trajectory) {
     traj = std::make_unique<H5mdWriter>((dir / "trajectory.h5").string(), n, sc.width, sc.height, DEMPACK_VERSION);
     traj->set_parameter("scene", sc.name);
     traj->set_parameter("scene_file", sc.source_path);
@@ -188,11 +301,55 @@ RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
               << " thread(s)" << (opt.engine.deterministic ? ", deterministic" : "") << "\n  effects: " << sim.effects().describe()
               << "\n  output: " << dir.string() << '\n';
 
-  write_frame();
-  if (obs_every) sample_observables();
   double peak = 0.0, t_peak = 0.0, settle_time = -1.0;
+  std::uint64_t samples = 0;
+  if (resume) {
+    peak = resume->driver.peak_kinetic;
+    t_peak = resume->driver.peak_time;
+    samples = resume->driver.samples;
+  } else {
+    write_frame();
+    if (obs_every) {
+      sample_observables();
+      ++samples;
+    }
+  }
+  std::int64_t last_checkpoint = resume ? sim.steps() : -1;
+  // The scene as it is now (resume reloads exactly this, see resume_run).
+  std::string scene_abs, scene_text;
+  if (resume) {
+    scene_abs = resume->meta.scene_abs;
+    scene_text = resume->meta.scene_text;
+  } else if (!sc.source_path.empty()) {
+    scene_abs = fs::absolute(sc.source_path).lexically_normal().string();
+    scene_text = read_text(sc.source_path);
+  }
+  auto save_checkpoint = [&] {
+    Checkpoint c;
+    c.meta.version = DEMPACK_VERSION;
+    c.meta.build = DEMPACK_BUILD_FLAGS;
+    c.meta.scene_file = sc.source_path;
+    c.meta.scene_abs = scene_abs;
+    c.meta.scene_text = scene_text;
+    c.meta.overrides = opt.scene_overrides;
+    c.meta.scene_fingerprint = scene_fingerprint(sc);
+    c.meta.seed = sc.seed;
+    c.driver.peak_kinetic = peak;
+    c.driver.peak_time = t_peak;
+    c.driver.frames = traj ? traj->frames_written() : 0;
+    c.driver.samples = traj ? samples : 0;
+    c.driver.write_trajectory = opt.write_trajectory;
+    c.driver.force = opt.force;
+    c.driver.deterministic = opt.engine.deterministic;
+    c.driver.checkpoint_every = opt.checkpoint_every > 0 ? opt.checkpoint_every : 0.0;
+    c.engine = sim.save_state();
+    write_checkpoint(dir, c);
+    last_checkpoint = sim.steps();
+  };
+  const bool periodic = opt.checkpoint_every > 0;
   std::string stop_reason = sc.stop == StopRule::Duration ? "duration" : "time_cap";
   std::string failure;
+  int stopped_by = 0;
   try {
     while (sim.steps() < total) {
       std::int64_t next = total;
@@ -202,10 +359,16 @@ RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
       upto(obs_every);
       if (sc.stop == StopRule::Settled) upto(settle_every);
       upto(progress_every);
+      const std::int64_t ckpt_at = periodic ? next_checkpoint_step(s, opt.checkpoint_every, dt) : -1;
+      if (periodic) next = std::min(next, ckpt_at);
+      if (opt.handle_signals) next = std::min(next, s + kSignalChunk);
       sim.run_steps(next - s);
       const std::int64_t now = sim.steps();
       if (frame_every && now % frame_every == 0) write_frame();
-      if (obs_every && now % obs_every == 0) sample_observables();
+      if (obs_every && now % obs_every == 0) {
+        sample_observables();
+        ++samples;
+      }
       if (sc.stop == StopRule::Settled && now % settle_every == 0) {
         const auto [et, er] = sim.kinetic_energy();
         const double ek = et + er;
@@ -219,9 +382,36 @@ RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
         }
       }
       prog.update(static_cast<double>(now) / static_cast<double>(total), sim.time(), now);
+      if (periodic && now == ckpt_at) {
+        try {
+          save_checkpoint();
+        } catch (const CheckpointError& e) {
+          std::cerr << "dempack: warning: checkpoint not written: " << e.what() << '\n';
+        }
+      }
+      if (opt.handle_signals && g_signal.load(std::memory_order_relaxed) != 0) {
+        stopped_by = g_signal.load();
+        break;
+      }
     }
   } catch (const SimulationError& e) {
     failure = e.what();
+  }
+  if (stopped_by != 0 && failure.empty()) {
+    if (!opt.quiet) std::cerr << '\n';
+    int code = stopped_by == SIGTERM ? kExitRunTerminated : kExitRunInterrupted;
+    try {
+      if (last_checkpoint != sim.steps()) save_checkpoint();
+    } catch (const CheckpointError& e) {
+      std::cerr << "dempack: error: checkpoint not written: " << e.what() << '\n';
+      code = kExitError;
+    }
+    if (traj) traj->close();
+    if (code != kExitError)
+      std::cerr << "dempack: interrupted at step " << sim.steps() << "; resume with: dempack run --resume " << dir.string()
+                << '\n';
+    out.exit_code = code;
+    return out;
   }
   prog.update(static_cast<double>(sim.steps()) / static_cast<double>(std::max<std::int64_t>(total, 1)), sim.time(), sim.steps(), true);
   if (!failure.empty()) {
@@ -291,5 +481,7 @@ RunOutcome run_scene(const SceneConfig& sc, const RunOptions& opt) {
   out.summary = std::move(j);
   return out;
 }
+
+}  // namespace
 
 }  // namespace dempack

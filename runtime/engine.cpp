@@ -114,6 +114,12 @@ Simulation::Simulation(const SceneConfig& scene, const std::vector<ParticleInit>
 Simulation::~Simulation() = default;
 
 void Simulation::init_state(const std::vector<ParticleInit>& init) {
+  setup(init);
+  rebuild();
+  check_overlaps();
+}
+
+void Simulation::setup(const std::vector<ParticleInit>& init) {
   // TBB never runs more workers than its process-wide limit (by default the number of
   // cores), whatever the arena asks for: report the number that actually runs.
   const int limit = static_cast<int>(tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism));
@@ -170,8 +176,104 @@ void Simulation::init_state(const std::vector<ParticleInit>& init) {
       m << "initial state: particle " << i << " has a non-finite value or a non-positive radius";
       throw SimulationError(m.str());
     }
+}
+
+Simulation::Simulation(const SceneConfig& scene, const EngineState& st, const EngineOptions& opt)
+    : scene_(scene), opt_(opt) {
+  const std::size_t n = st.x.size();
+  for (const auto* v : {&st.y, &st.vx, &st.vy, &st.theta, &st.omega, &st.r, &st.x_ref, &st.y_ref, &st.wall_delta[0],
+                        &st.wall_delta[1], &st.wall_delta[2], &st.wall_delta[3]})
+    if (v->size() != n) throw SimulationError("saved state: arrays of different lengths");
+  if (st.steps < 0) throw SimulationError("saved state: negative step count");
+  // Build the list at the reference positions of the saved list: the same pair set as
+  // the uninterrupted run holds now (it depends only on those positions, the radii and
+  // the skin), then put the current positions back.
+  std::vector<ParticleInit> init(n);
+  for (std::size_t k = 0; k < n; ++k) {
+    ParticleInit& p = init[k];
+    p.x = st.x_ref[k];
+    p.y = st.y_ref[k];
+    p.vx = st.vx[k];
+    p.vy = st.vy[k];
+    p.theta = st.theta[k];
+    p.omega = st.omega[k];
+    p.r = st.r[k];
+    if (!std::isfinite(st.x[k]) || !std::isfinite(st.y[k]))
+      throw SimulationError("saved state: particle " + std::to_string(k) + " has a non-finite position");
+  }
+  setup(init);
+  placement_attempts_ = st.placement_attempts;
   rebuild();
-  check_overlaps();
+  ParticleStore& s = store_;
+  for (std::size_t k = 0; k < n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
+    s.x[i] = st.x[k];
+    s.y[i] = st.y[k];
+    for (std::size_t w = 0; w < 4; ++w) s.wall_delta[w][i] = st.wall_delta[w][k];
+  }
+  install_pair_history(st.history);
+  steps_ = st.steps;
+  list_.builds = static_cast<std::size_t>(st.list_builds);
+  builds_since_sort_ = static_cast<std::size_t>(st.builds_since_sort);
+  force_resort_ = st.force_resort;
+  need_rebuild_ = st.need_rebuild;
+  peak_overlap_ = st.peak_overlap;
+}
+
+void Simulation::install_pair_history(const std::vector<HistoryEntryIds>& history) {
+  const ParticleStore& s = store_;
+  std::vector<std::pair<std::pair<std::int64_t, std::int64_t>, double>> keyed;
+  keyed.reserve(history.size());
+  for (const auto& h : history) keyed.push_back({{std::min(h.a, h.b), std::max(h.a, h.b)}, h.delta});
+  std::sort(keyed.begin(), keyed.end(), [](const auto& l, const auto& r) { return l.first < r.first; });
+  std::vector<char> used(keyed.size(), 0);
+  std::fill(list_.delta.begin(), list_.delta.end(), 0.0);
+  for (std::size_t q = 0; q < list_.pairs(); ++q) {
+    const std::int64_t ia = s.id[static_cast<std::size_t>(list_.pi[q])], ib = s.id[static_cast<std::size_t>(list_.pj[q])];
+    const std::pair<std::int64_t, std::int64_t> key{std::min(ia, ib), std::max(ia, ib)};
+    auto it = std::lower_bound(keyed.begin(), keyed.end(), key, [](const auto& e, const auto& k) { return e.first < k; });
+    if (it != keyed.end() && it->first == key) {
+      list_.delta[q] = it->second;
+      used[static_cast<std::size_t>(it - keyed.begin())] = 1;
+    }
+  }
+  for (std::size_t k = 0; k < keyed.size(); ++k)
+    if (!used[k] && keyed[k].second != 0.0)
+      throw SimulationError("saved state: pair (" + std::to_string(keyed[k].first.first) + ", " +
+                            std::to_string(keyed[k].first.second) +
+                            ") has tangential history but is not in the rebuilt neighbour list (state and scene do not match)");
+}
+
+EngineState Simulation::save_state() const {
+  const ParticleStore& s = store_;
+  EngineState st;
+  st.steps = steps_;
+  const std::size_t n = s.n;
+  for (auto* v : {&st.x, &st.y, &st.vx, &st.vy, &st.theta, &st.omega, &st.r, &st.x_ref, &st.y_ref, &st.wall_delta[0],
+                  &st.wall_delta[1], &st.wall_delta[2], &st.wall_delta[3]})
+    v->resize(n);
+  for (std::size_t k = 0; k < n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
+    st.x[k] = s.x[i];
+    st.y[k] = s.y[i];
+    st.vx[k] = s.vx[i];
+    st.vy[k] = s.vy[i];
+    st.theta[k] = s.theta[i];
+    st.omega[k] = s.omega[i];
+    st.r[k] = s.r[i];
+    st.x_ref[k] = s.x_ref[i];
+    st.y_ref[k] = s.y_ref[i];
+    for (std::size_t w = 0; w < 4; ++w) st.wall_delta[w][k] = s.wall_delta[w][i];
+  }
+  for (const auto& h : pair_history())
+    if (h.a < h.b) st.history.push_back({h.a, h.b, h.delta});
+  st.need_rebuild = need_rebuild_;
+  st.force_resort = force_resort_;
+  st.list_builds = list_.builds;
+  st.builds_since_sort = builds_since_sort_;
+  st.peak_overlap = peak_overlap_;
+  st.placement_attempts = placement_attempts_;
+  return st;
 }
 
 void Simulation::rebuild() {

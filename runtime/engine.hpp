@@ -54,12 +54,36 @@ struct PhaseTimes {  // seconds spent per phase
   double pair = 0, neighbor = 0, sort = 0, integrate = 0;
 };
 
+// Everything of a simulation that determines its future (a checkpoint), in id order:
+// the particle state, the reference positions of the current neighbour list (so that a
+// restored run rebuilds exactly the list the uninterrupted run holds, and its rebuild
+// schedule, list_builds and peak overlap stay identical), the wall and pair
+// elongations, and the counters. The neighbour list itself is rebuilt on restore.
+struct HistoryEntryIds {
+  std::int64_t a, b;  // a < b
+  double delta;
+};
+struct EngineState {
+  std::int64_t steps = 0;
+  std::vector<double> x, y, vx, vy, theta, omega, r, x_ref, y_ref;
+  std::array<std::vector<double>, 4> wall_delta;
+  std::vector<HistoryEntryIds> history;  // every non-zero pair elongation, a < b, ascending
+  bool need_rebuild = false, force_resort = false;
+  std::uint64_t list_builds = 0, builds_since_sort = 0;
+  double peak_overlap = 0.0;
+  long long placement_attempts = 0;
+};
+
 class Simulation {
  public:
   // Places particles per SPEC 8 (or takes the scene's explicit list).
   Simulation(const SceneConfig& scene, const EngineOptions& opt);
   // Starts from the given particles.
   Simulation(const SceneConfig& scene, const std::vector<ParticleInit>& init, const EngineOptions& opt);
+  // Restores a saved state (a checkpoint) for `scene`, which must be the scene it was
+  // saved from. Continuing gives bit-identical results to the uninterrupted run, for any
+  // thread count. Throws SimulationError if the state does not fit the scene.
+  Simulation(const SceneConfig& scene, const EngineState& state, const EngineOptions& opt);
   ~Simulation();
   Simulation(const Simulation&) = delete;
   Simulation& operator=(const Simulation&) = delete;
@@ -106,11 +130,18 @@ class Simulation {
   };
   std::vector<HistoryEntry> pair_history() const;
 
+  // The state that determines the future (see EngineState).
+  EngineState save_state() const;
+  // Sets the elongation of every listed pair from `history` (keyed by ids, either
+  // order); pairs not named get 0. Throws SimulationError if a named pair is not listed.
+  void install_pair_history(const std::vector<HistoryEntryIds>& history);
+
   // Forces a list rebuild before the next step (optionally with a Morton re-sort).
   void request_rebuild(bool resort);
 
  private:
   void init_state(const std::vector<ParticleInit>& init);
+  void setup(const std::vector<ParticleInit>& init);
   void rebuild();
   [[noreturn]] void fail_non_finite();
   void check_overlaps();

@@ -273,6 +273,36 @@ struct Series {
     write_row(value.get(), length, row, memory_type, data, file, path + "/value");
     ++length;
   }
+
+  // Opens an existing element and cuts it back to `keep` rows.
+  void open_truncated(hid_t parent, const std::string& parent_path, const std::string& name,
+                      std::vector<hsize_t> row_shape, hsize_t keep, const std::string& file) {
+    path = parent_path + "/" + name;
+    row = std::move(row_shape);
+    group = checked(H5Gopen2(parent, name.c_str(), H5P_DEFAULT), H5Gclose, file,
+                    "cannot open group '" + path + "'");
+    auto open = [&](const char* leaf, const std::vector<hsize_t>& r) {
+      const std::string what = path + "/" + leaf;
+      Handle d = checked(H5Dopen2(group.get(), leaf, H5P_DEFAULT), H5Dclose, file,
+                         "cannot open dataset '" + what + "'");
+      Handle space = checked(H5Dget_space(d.get()), H5Sclose, file, "cannot read the shape of '" + what + "'");
+      const int rank = check(H5Sget_simple_extent_ndims(space.get()), file, "cannot read the shape of '" + what + "'");
+      std::vector<hsize_t> dims(static_cast<std::size_t>(rank));
+      check(H5Sget_simple_extent_dims(space.get(), dims.data(), nullptr), file, "cannot read the shape of '" + what + "'");
+      if (dims.size() != r.size() + 1 || !std::equal(r.begin(), r.end(), dims.begin() + 1))
+        fail(file, "'" + what + "' does not have the layout this run writes");
+      if (dims[0] < keep)
+        fail(file, "'" + what + "' holds " + std::to_string(dims[0]) + " rows, the checkpoint expects at least " +
+                       std::to_string(keep));
+      dims[0] = keep;
+      check(H5Dset_extent(d.get(), dims.data()), file, "cannot truncate '" + what + "'");
+      return d;
+    };
+    step = open("step", {});
+    time = open("time", {});
+    value = open("value", row);
+    length = keep;
+  }
 };
 
 // ---- reading helpers --------------------------------------------------------
@@ -457,6 +487,51 @@ H5mdWriter::H5mdWriter(const std::string& path, std::size_t n_particles, double 
   w.observables_group = create_group(root, "observables", path);
   w.parameters = create_group(root, "parameters", path);
   w.flush();
+}
+
+H5mdWriter::H5mdWriter() : impl_(std::make_unique<Impl>()) {}
+
+std::unique_ptr<H5mdWriter> H5mdWriter::reopen(const std::string& path, std::size_t n_particles,
+                                               std::size_t frames, std::size_t samples) {
+  QuietErrors quiet;
+  std::unique_ptr<H5mdWriter> writer(new H5mdWriter());
+  Impl& w = *writer->impl_;
+  w.path = path;
+  w.n = n_particles;
+  w.file = checked(H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT), H5Fclose, path,
+                   "cannot open for appending");
+  const hid_t root = w.file.get();
+  Handle all = checked(H5Gopen2(root, "/particles/all", H5P_DEFAULT), H5Gclose, path,
+                       "cannot open group '/particles/all'");
+  const hsize_t n = n_particles;
+  const std::string all_path = "/particles/all";
+  const hsize_t keep = frames;
+  w.position.open_truncated(all.get(), all_path, "position", {n, 2}, keep, path);
+  w.velocity.open_truncated(all.get(), all_path, "velocity", {n, 2}, keep, path);
+  w.angle.open_truncated(all.get(), all_path, "angle", {n}, keep, path);
+  w.angular_velocity.open_truncated(all.get(), all_path, "angular_velocity", {n}, keep, path);
+  w.radius.open_truncated(all.get(), all_path, "radius", {n}, keep, path);
+  w.id.open_truncated(all.get(), all_path, "id", {n}, keep, path);
+  w.frames = frames;
+  w.observables_group = checked(H5Gopen2(root, "observables", H5P_DEFAULT), H5Gclose, path,
+                                "cannot open group '/observables'");
+  std::vector<std::string> names;
+  check(H5Literate(w.observables_group.get(), H5_INDEX_NAME, H5_ITER_INC, nullptr,
+                   [](hid_t, const char* name, const H5L_info_t*, void* out) -> herr_t {
+                     static_cast<std::vector<std::string>*>(out)->push_back(name);
+                     return 0;
+                   },
+                   &names),
+        path, "cannot list '/observables'");
+  for (const auto& name : names) {
+    Series series;
+    series.open_truncated(w.observables_group.get(), "/observables", name, {}, samples, path);
+    w.observables.emplace(name, std::move(series));
+  }
+  w.parameters = checked(H5Gopen2(root, "parameters", H5P_DEFAULT), H5Gclose, path,
+                         "cannot open group '/parameters'");
+  w.flush();
+  return writer;
 }
 
 H5mdWriter::~H5mdWriter() {

@@ -41,6 +41,13 @@ class H5mdWriter {
   // Creates (truncates) `path`. Throws std::runtime_error naming the path on failure.
   H5mdWriter(const std::string& path, std::size_t n_particles, double width, double height,
              const std::string& creator_version);
+  // Reopens an existing trajectory written by this class for appending (resume after
+  // a checkpoint): checks the layout (N particles), and cuts every particle element
+  // back to `frames` frames and every observable to `samples` samples, dropping
+  // anything written after the checkpoint. Throws std::runtime_error if the file holds
+  // fewer frames or samples than that, or a different layout.
+  static std::unique_ptr<H5mdWriter> reopen(const std::string& path, std::size_t n_particles, std::size_t frames,
+                                            std::size_t samples);
   ~H5mdWriter();
   H5mdWriter(const H5mdWriter&) = delete;
   H5mdWriter& operator=(const H5mdWriter&) = delete;
@@ -58,6 +65,7 @@ class H5mdWriter {
   void close();  // idempotent; the destructor calls it
 
  private:
+  H5mdWriter();
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
