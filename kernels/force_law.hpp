@@ -37,6 +37,9 @@ struct LawParams {
   double sigma2_factor = 0; // sigma^2 = sigma2_factor (R_i + R_j)^2 = 2^(-1/3) (R_i+R_j)^2
   double cut2_factor = 9;   // r_c^2 = cut2_factor (R_i + R_j)^2
   double shift_k = 0;       // shifted force: F(r_c) = shift_k / (R_i + R_j); 0 = plain truncation
+  // Guard: an overlap beyond overlap_bound x the smaller radius (pairs) or the radius
+  // (walls) is flagged by the kernels every step; the engine then names it and stops.
+  double overlap_bound = 1.9;
 };
 
 // ---- lane-generic helpers ------------------------------------------------------

@@ -48,6 +48,7 @@ double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       const double dist = (c - d.origin) * d.sign;
       double& delta = s.wall_delta[static_cast<std::size_t>(wall_index[w])][i];
       if (dist < r) {
+        if (r - dist > p.law.overlap_bound * r && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
         const auto f = wall_force<E>(p.law, dist, d.nx, d.ny, r, s.vx[i], s.vy[i], rw, s.m[i], delta);
         fx += f.fx;
         fy += f.fy;

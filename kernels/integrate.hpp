@@ -10,6 +10,7 @@
 // force divided by the mass, so free fall has no mass round-off.
 #pragma once
 
+#include <atomic>
 #include <cstddef>
 
 #include "kernels/force_law.hpp"
@@ -27,6 +28,8 @@ struct StepParams {
   double g = 0;        // used when gravity is on
   double gamma_b = 0;  // used when background friction is on
   double dt_kick = 0, dt_drift = 0;
+  // Set (never cleared) when a wall overlap exceeds law.overlap_bound x the radius.
+  std::atomic<bool>* wall_overlap_flag = nullptr;
 };
 
 struct FinishKey {

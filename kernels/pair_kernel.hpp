@@ -20,7 +20,8 @@
 namespace dempack::kernels {
 
 // Evaluates pair batches [b0, b1) (each of simd::W pairs) and advances their history.
-using PairKernelFn = void (*)(const ParticleStore& s, NeighborList& list, const LawParams& p,
+// Returns true if some pair overlaps beyond p.overlap_bound x its smaller radius.
+using PairKernelFn = bool (*)(const ParticleStore& s, NeighborList& list, const LawParams& p,
                               std::size_t b0, std::size_t b1);
 
 struct PairKernelKey {

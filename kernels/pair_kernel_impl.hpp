@@ -6,7 +6,7 @@
 namespace dempack::kernels {
 
 template <class E>
-void pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p, std::size_t b0, std::size_t b1) {
+bool pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p, std::size_t b0, std::size_t b1) {
   using simd::Vd;
   constexpr std::size_t W = simd::W;
   const double* X = s.x.data();
@@ -16,6 +16,10 @@ void pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
   const double* OM = s.omega.data();
   const double* R = s.r.data();
   const double* M = s.m.data();
+  // Guard, without a square root: overlap > bound r_min  <=>  d < rsum - bound r_min,
+  // and the right side is positive for any bound < 2.
+  const Vd bound(p.overlap_bound);
+  simd::Md deep(false);
   for (std::size_t b = b0; b < b1; ++b) {
     const std::size_t k = b * W;
     const std::int32_t* ii = list.pi.data() + k;
@@ -32,12 +36,15 @@ void pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
       meff = mi * mj / (mi + mj);
     }
     if constexpr (E::friction) delta = Vd::load_aligned(list.delta.data() + k);
+    const Vd lim = (ri + rj) - bound * xsimd::min(ri, rj);
+    deep = deep || (dx * dx + dy * dy < lim * lim);
     const auto f = pair_force<E>(p, dx, dy, dvx, dvy, ri + rj, wsum, meff, delta);
     if constexpr (E::friction) delta.store_aligned(list.delta.data() + k);
     f.fx.store_aligned(list.pfx.data() + k);
     f.fy.store_aligned(list.pfy.data() + k);
     f.ft.store_aligned(list.pft.data() + k);
   }
+  return xsimd::any(deep);
 }
 
 // Table of instantiations for one damping mode: index = friction*4 + rotation*2 + attraction.

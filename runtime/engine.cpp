@@ -85,6 +85,7 @@ kernels::LawParams law_params(const SceneConfig& sc) {
   p.mu_s = sc.mu_s;
   p.mu_d = sc.mu_d;
   p.dt = sc.dt;
+  p.overlap_bound = sc.max_overlap_fraction;
   const double eps = std::fabs(sc.epsilon_min);
   p.eps24 = 24.0 * eps;
   p.sigma2_factor = std::pow(2.0, -1.0 / 3.0);
@@ -167,6 +168,7 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
   step_params_.gamma_b = scene_.gamma_b;
   step_params_.dt_drift = scene_.dt;
   step_params_.pairs = &list_;
+  step_params_.wall_overlap_flag = &deep_overlap_;
 
   for (std::size_t i = 0; i < n; ++i)
     if (!std::isfinite(init[i].x) || !std::isfinite(init[i].y) || !std::isfinite(init[i].vx) ||
@@ -300,10 +302,14 @@ void Simulation::step() {
   auto t0 = Clock::now();
   arena_->execute([&] {
     // Split by pair batches, not particles: the work is proportional to pairs.
-    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, list_.pair_batches(), kPairGrain),
-                      [&](const auto& r) { pair_fn_(store_, list_, step_params_.law, r.begin(), r.end()); });
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, list_.pair_batches(), kPairGrain), [&](const auto& r) {
+      if (pair_fn_(store_, list_, step_params_.law, r.begin(), r.end())) deep_overlap_.store(true, std::memory_order_relaxed);
+    });
   });
   times_.pair += since(t0);
+  // The kernels flag overlaps beyond the guard's bound every step; naming them (and
+  // stopping) is the rare path.
+  if (deep_overlap_.load()) check_overlaps();
   t0 = Clock::now();
   step_params_.dt_kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt;
   double maxd2 = 0.0;
@@ -319,6 +325,8 @@ void Simulation::step() {
   times_.integrate += since(t0);
   ++steps_;
   if (maxd2 != maxd2) fail_non_finite();
+  if (deep_overlap_.load()) check_overlaps();
+  deep_overlap_.store(false);
   const double half = 0.5 * policy_.skin;
   if (maxd2 > half * half) need_rebuild_ = true;
 }

@@ -11,6 +11,7 @@
 #pragma once
 
 #include <array>
+#include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <memory>
@@ -165,6 +166,7 @@ class Simulation {
   std::size_t builds_since_sort_ = 0;
   long long placement_attempts_ = 0;
   double peak_overlap_ = 0.0;
+  std::atomic<bool> deep_overlap_{false};  // set by the kernels: some overlap beyond the guard's bound
   PhaseTimes times_;
 };
 

@@ -88,8 +88,7 @@ struct SceneConfig {
   double settle_max_time = 200e-3;  // s, time cap of the settled rule
   double settle_check_interval = 1e-4;  // s, how often E_k is checked
   // Guard: a pair overlap beyond this fraction of the smaller radius (or a wall overlap
-  // beyond this fraction of the radius) stops the run; checked at every neighbour-list
-  // build. The paper scenes reach about 1.45 in their impacts (SPEC 7: 1 um disks hit by
+  // beyond this fraction of the radius) stops the run; the kernels check it every step. The paper scenes reach about 1.45 in their impacts (SPEC 7: 1 um disks hit by
   // 7 um ones); 1.9 leaves room for that and stops while two equal centres are still
   // 0.1 R apart, before the contact normal degenerates.
   double max_overlap_fraction = 1.9;
