@@ -387,42 +387,57 @@ void Simulation::check_overlaps() {
   // other. Coincident centres are always refused: the contact normal is undefined.
   const ParticleStore& s = store_;
   const double bound = steps_ == 0 ? 1.0 : scene_.max_overlap_fraction;
-  double worst = 0.0;
-  std::size_t wi = 0, wj = 0;
-  for (std::size_t i = 0; i < s.n; ++i)
-    for (auto k = static_cast<std::size_t>(list_.start[i]); k < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++k) {
-      const auto j = static_cast<std::size_t>(list_.j[k]);
-      if (s.id[j] < s.id[i]) continue;
-      const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
-      const double d = std::sqrt(dx * dx + dy * dy);
-      const double ratio = d == 0.0 ? 2.0 : (s.r[i] + s.r[j] - d) / std::min(s.r[i], s.r[j]);
-      if (ratio > worst || (d == 0.0 && ratio >= worst)) {
-        worst = ratio;
-        wi = i;
-        wj = j;
-      }
-    }
-  // Walls: the overlap is R minus the signed distance of the centre from the wall.
-  double worst_wall = 0.0;
-  std::size_t ww = 0;
-  int wall = -1;
-  for (std::size_t i = 0; i < s.n; ++i) {
-    const double dist[4] = {s.x[i], scene_.width - s.x[i], s.y[i], scene_.height - s.y[i]};
-    for (int k = 0; k < 4; ++k) {
-      if (!effects_.walls[static_cast<std::size_t>(k)]) continue;
-      const double ratio = (s.r[i] - dist[k]) / s.r[i];
-      if (ratio > worst_wall) {
-        worst_wall = ratio;
-        ww = i;
-        wall = k;
-      }
-    }
-  }
+  // Deepest pair and deepest wall contact, as parallel reductions whose result does not
+  // depend on the split: the larger ratio wins, ties go to the smaller ids.
+  struct Worst {
+    double ratio = 0.0;
+    std::int64_t a = -1, b = -1;  // pair ids, or (particle id, wall index)
+    std::size_t i = 0, j = 0;     // slots (j unused for walls)
+  };
+  auto better = [](const Worst& x, const Worst& y) {
+    if (x.ratio != y.ratio) return x.ratio > y.ratio ? x : y;
+    return std::pair{x.a, x.b} <= std::pair{y.a, y.b} ? x : y;
+  };
+  Worst wp, ww;
+  arena_->execute([&] {
+    wp = tbb::parallel_reduce(
+        tbb::blocked_range<std::size_t>(0, list_.pairs(), 4096), Worst{},
+        [&](const auto& r, Worst acc) {
+          for (std::size_t q = r.begin(); q != r.end(); ++q) {
+            const auto i = static_cast<std::size_t>(list_.pi[q]), j = static_cast<std::size_t>(list_.pj[q]);
+            const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
+            const double d = std::sqrt(dx * dx + dy * dy);
+            const double ratio = d == 0.0 ? 2.0 : (s.r[i] + s.r[j] - d) / std::min(s.r[i], s.r[j]);
+            if (ratio >= acc.ratio) acc = better(acc, Worst{ratio, s.id[i], s.id[j], i, j});
+          }
+          return acc;
+        },
+        better);
+    ww = tbb::parallel_reduce(
+        tbb::blocked_range<std::size_t>(0, s.n, 4096), Worst{},
+        [&](const auto& r, Worst acc) {
+          for (std::size_t i = r.begin(); i != r.end(); ++i) {
+            // Walls: the overlap is R minus the signed distance of the centre from the wall.
+            const double dist[4] = {s.x[i], scene_.width - s.x[i], s.y[i], scene_.height - s.y[i]};
+            for (int k = 0; k < 4; ++k) {
+              if (!effects_.walls[static_cast<std::size_t>(k)]) continue;
+              const double ratio = (s.r[i] - dist[k]) / s.r[i];
+              if (ratio >= acc.ratio) acc = better(acc, Worst{ratio, s.id[i], k, i, 0});
+            }
+          }
+          return acc;
+        },
+        better);
+  });
+  const double worst = wp.ratio, worst_wall = ww.ratio;
+  const std::size_t wi = wp.i, wj = wp.j;
+  const std::size_t wslot = ww.i;
+  const int wall = static_cast<int>(ww.b);
   peak_overlap_ = std::max({peak_overlap_, worst, worst_wall});
   if (worst_wall > bound && worst_wall >= worst) {
     static const char* names[4] = {"left", "right", "bottom", "top"};
     std::ostringstream m;
-    m << "step " << steps_ << " (t = " << time() << " s): particle " << s.id[ww] << " overlaps the " << names[wall]
+    m << "step " << steps_ << " (t = " << time() << " s): particle " << s.id[wslot] << " overlaps the " << names[wall]
       << " wall by " << 100.0 * worst_wall << "% of its radius (bound: " << 100.0 * bound << "%, "
       << (steps_ == 0 ? "initial states" : "run.max_overlap_fraction")
       << "). Likely cause: contacts too soft for the impact speeds (kn, mass scale) or dt too large; run `dempack check`";
