@@ -16,6 +16,7 @@
 //  * Aggregation reads only summary.json and trajectory.h5 of completed seeds, so it can
 //    be re-run at any time (and is what `ensemble merge` ends with). Every output file is
 //    written to a temporary name and renamed.
+#include "analysis/statistics.hpp"
 #include "runtime/ensemble.hpp"
 
 #include "runtime/h5util.hpp"
@@ -257,34 +258,8 @@ std::vector<std::string> observable_names(const fs::path& traj) {
 
 // ---- statistics -----------------------------------------------------------------
 
-struct Stat {
-  double mean = std::numeric_limits<double>::quiet_NaN();
-  double sem = std::numeric_limits<double>::quiet_NaN();
-  std::int64_t n = 0;
-};
-
-// Mean and standard error of the mean (sample standard deviation with n - 1, over
-// sqrt(n); 0 for one value) of the finite values, summed in the given order.
-Stat stat_of(const std::vector<double>& values) {
-  Stat s;
-  double sum = 0;
-  for (double v : values)
-    if (std::isfinite(v)) {
-      sum += v;
-      ++s.n;
-    }
-  if (s.n == 0) return s;
-  s.mean = sum / static_cast<double>(s.n);
-  if (s.n == 1) {
-    s.sem = 0;
-    return s;
-  }
-  double ss = 0;
-  for (double v : values)
-    if (std::isfinite(v)) ss += (v - s.mean) * (v - s.mean);
-  s.sem = std::sqrt(ss / static_cast<double>(s.n - 1)) / std::sqrt(static_cast<double>(s.n));
-  return s;
-}
+using analysis::Stat;
+using analysis::stat_of;
 
 // ---- aggregation ----------------------------------------------------------------
 

@@ -26,6 +26,7 @@
 //     against the numbers (2 standard errors as the significance threshold).
 // Exit: 0 ok; 1 some seed (or analysis, or figure) failed, the report lists it; 2 bad
 // input; 130 interrupted (re-run to resume).
+#include "analysis/statistics.hpp"
 #include "runtime/study.hpp"
 
 #include <sched.h>
@@ -172,33 +173,8 @@ double num_or_nan(const json& j, const char* key) {
 
 // ---- statistics -----------------------------------------------------------------
 
-// Mean and standard error of the finite values (sample standard deviation with n - 1 over
-// sqrt(n); 0 for a single value), the same definition as `dempack ensemble`.
-struct Stat {
-  double mean = kNaN, sem = kNaN;
-  long n = 0;
-};
-
-Stat stat_of(const std::vector<double>& v) {
-  Stat s;
-  double sum = 0;
-  for (double x : v)
-    if (std::isfinite(x)) {
-      sum += x;
-      ++s.n;
-    }
-  if (s.n == 0) return s;
-  s.mean = sum / static_cast<double>(s.n);
-  if (s.n == 1) {
-    s.sem = 0;
-    return s;
-  }
-  double ss = 0;
-  for (double x : v)
-    if (std::isfinite(x)) ss += (x - s.mean) * (x - s.mean);
-  s.sem = std::sqrt(ss / static_cast<double>(s.n - 1)) / std::sqrt(static_cast<double>(s.n));
-  return s;
-}
+using analysis::Stat;
+using analysis::stat_of;
 
 ojson jstat(const Stat& s) { return ojson{{"mean", jnum(s.mean)}, {"sem", jnum(s.sem)}, {"n", s.n}}; }
 
