@@ -1,6 +1,7 @@
 // `dempack analyze` (post-run analyses of SPEC 9) and the launcher of the plotting
 // scripts. All physics comes from analysis/observables.hpp; this file only picks the
 // frame, chooses the SPEC defaults, and writes analysis.json / analysis.h5.
+#include "runtime/files.hpp"
 #include "analysis/analyze.hpp"
 
 #include "runtime/h5util.hpp"
@@ -115,18 +116,6 @@ void write_rdf(h5::H5Out& h5, const std::string& base, const analysis::Rdf& rdf)
   h5.doubles(base + "/g_paper", rdf.g_paper, "1");
   h5.attribute(base, "references", static_cast<double>(rdf.references));
   h5.attribute(base, "density", rdf.density);
-}
-
-void write_text_atomically(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::trunc);
-    if (!out) throw std::runtime_error("cannot write '" + tmp.string() + "'");
-    out << text;
-    out.flush();
-    if (!out) throw std::runtime_error("cannot write '" + tmp.string() + "'");
-  }
-  fs::rename(tmp, path);
 }
 
 std::string format_time(double t) {

@@ -1,3 +1,4 @@
+#include "runtime/files.hpp"
 #include "runtime/driver.hpp"
 
 #include <signal.h>
@@ -66,18 +67,6 @@ struct Progress {
   }
 };
 
-void write_atomically(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".tmp";
-  {
-    std::ofstream f(tmp);
-    if (!f) throw std::runtime_error("cannot write " + tmp.string());
-    f << text;
-    f.flush();
-    if (!f) throw std::runtime_error("write failed: " + tmp.string());
-  }
-  fs::rename(tmp, path);
-}
-
 double inner_margin(const SceneConfig& sc, double rmax) {
   return sc.inner_margin > 0.0 ? sc.inner_margin : 4.0 * 2.0 * rmax;
 }
@@ -112,13 +101,6 @@ class SignalGuard {
   bool on_;
   struct sigaction old_int_ {}, old_term_ {};
 };
-
-std::string read_text(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
 
 // The first step at or after the next multiple of `every` seconds, strictly after `s`.
 std::int64_t next_checkpoint_step(std::int64_t s, double every, double dt) {
@@ -322,7 +304,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     scene_text = resume->meta.scene_text;
   } else if (!sc.source_path.empty()) {
     scene_abs = fs::absolute(sc.source_path).lexically_normal().string();
-    scene_text = read_text(sc.source_path);
+    scene_text = read_text_file(sc.source_path);
   }
   auto save_checkpoint = [&] {
     Checkpoint c;
@@ -473,7 +455,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   j["check"] = {{"omega_dt_pair", check.omega_dt_pair}, {"omega_dt_wall", check.omega_dt_wall}, {"passed", check.ok()}};
   j["version"] = DEMPACK_VERSION;
   j["build"] = DEMPACK_BUILD_FLAGS;
-  write_atomically(dir / "summary.json", j.dump(2) + "\n");
+  write_text_atomically(dir / "summary.json", j.dump(2) + "\n");
   if (!opt.quiet)
     std::cerr << "dempack: " << stop_reason << " after " << sim.steps() << " steps (" << sim.time() * 1e3 << " ms) in "
               << wall << " s; packing density " << fin.packing << ", z = " << fin.z << '\n';

@@ -16,6 +16,7 @@
 //  * Aggregation reads only summary.json and trajectory.h5 of completed seeds, so it can
 //    be re-run at any time (and is what `ensemble merge` ends with). Every output file is
 //    written to a temporary name and renamed.
+#include "runtime/files.hpp"
 #include "analysis/statistics.hpp"
 #include "runtime/ensemble.hpp"
 
@@ -112,41 +113,6 @@ int available_cores() {
     if (n > 0) return n;
   }
   return std::max(1u, std::thread::hardware_concurrency());
-}
-
-std::string read_text(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  if (!f) throw std::runtime_error("cannot read " + p.string());
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-std::optional<json> read_json(const fs::path& p) {
-  std::error_code ec;
-  if (!fs::is_regular_file(p, ec)) return std::nullopt;
-  try {
-    return json::parse(read_text(p));
-  } catch (const std::exception&) {
-    return std::nullopt;
-  }
-}
-
-void write_atomically(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".tmp-" + std::to_string(::getpid());
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) throw std::runtime_error("cannot write " + tmp.string());
-    f << text;
-    f.flush();
-    if (!f) throw std::runtime_error("write failed: " + tmp.string());
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    fs::remove(tmp);
-    throw std::runtime_error("cannot rename " + tmp.string() + " to " + path.string() + ": " + ec.message());
-  }
 }
 
 std::string num(double v) {
@@ -266,7 +232,7 @@ using analysis::stat_of;
 int aggregate(const fs::path& dir, bool quiet) {
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) throw SceneError("ensemble folder '" + dir.string() + "' does not exist");
-  const std::optional<json> config = read_json(dir / "ensemble_config.json");
+  const std::optional<json> config = read_json_file(dir / "ensemble_config.json");
 
   struct Done {
     std::uint64_t seed;
@@ -277,7 +243,7 @@ int aggregate(const fs::path& dir, bool quiet) {
   ojson failed = ojson::array();
   for (const auto& sd : list_seed_dirs(dir)) {
     if (is_complete(sd.path)) {
-      if (auto s = read_json(sd.path / "summary.json"); s && s->is_object()) {
+      if (auto s = read_json_file(sd.path / "summary.json"); s && s->is_object()) {
         done.push_back({sd.seed, sd.path, std::move(*s)});
         continue;
       }
@@ -286,7 +252,7 @@ int aggregate(const fs::path& dir, bool quiet) {
     }
     ojson f;
     f["seed"] = sd.seed;
-    const auto status = read_json(sd.path / "failed.json");
+    const auto status = read_json_file(sd.path / "failed.json");
     f["exit_code"] = status && status->contains("exit_code") ? ojson((*status)["exit_code"]) : ojson(nullptr);
     f["reason"] = status && status->contains("reason") && (*status)["reason"].is_string()
                       ? (*status)["reason"].get<std::string>()
@@ -383,7 +349,7 @@ int aggregate(const fs::path& dir, bool quiet) {
   ej["series"] = names;
   ej["series_points"] = grid.size();
   ej["version"] = DEMPACK_VERSION;
-  write_atomically(dir / "ensemble.json", ej.dump(2) + "\n");
+  write_text_atomically(dir / "ensemble.json", ej.dump(2) + "\n");
 
   // ---- finals.csv
   {
@@ -401,7 +367,7 @@ int aggregate(const fs::path& dir, bool quiet) {
       }
       csv += "\n";
     }
-    write_atomically(dir / "finals.csv", csv);
+    write_text_atomically(dir / "finals.csv", csv);
   }
 
   // ---- series.csv and the per-name arrays for ensemble.h5
@@ -443,7 +409,7 @@ int aggregate(const fs::path& dir, bool quiet) {
       }
       csv += "\n";
     }
-    write_atomically(dir / "series.csv", csv);
+    write_text_atomically(dir / "series.csv", csv);
   }
 
   // ---- ensemble.h5
@@ -683,7 +649,7 @@ int run_ensemble(const EnsembleOptions& opt) {
   config["scene"] = opt.scene_path;
   config["scene_abs"] = fs::weakly_canonical(fs::absolute(opt.scene_path), ec).string();
   config["scene_name"] = sc.name;
-  config["scene_hash"] = fnv1a_hex(read_text(opt.scene_path));
+  config["scene_hash"] = fnv1a_hex(read_text_file(opt.scene_path));
   config["sets"] = opt.sets;
   config["deterministic"] = opt.deterministic;
   config["seeds"] = opt.seeds;
@@ -693,13 +659,13 @@ int run_ensemble(const EnsembleOptions& opt) {
   config["threads_per_run"] = threads;
   config["dempack_binary"] = binary;
   config["version"] = DEMPACK_VERSION;
-  if (const auto old = read_json(dir / "ensemble_config.json")) {
+  if (const auto old = read_json_file(dir / "ensemble_config.json")) {
     const std::string why = identity_mismatch(*old, json::parse(config.dump()));
     if (!why.empty())
       throw SceneError("ensemble folder '" + dir.string() + "' holds a different ensemble (" + why +
                        "); choose another --out or remove the folder");
   }
-  write_atomically(dir / "ensemble_config.json", config.dump(2) + "\n");
+  write_text_atomically(dir / "ensemble_config.json", config.dump(2) + "\n");
 
   const bool tty = isatty(STDERR_FILENO) != 0;
   if (!opt.quiet) {
@@ -760,7 +726,7 @@ int run_ensemble(const EnsembleOptions& opt) {
       std::cerr << '\n';
     }
     try {
-      write_atomically(sdir / "failed.json", ojson{{"seed", seed}, {"exit_code", code}, {"reason", what}}.dump(2) + "\n");
+      write_text_atomically(sdir / "failed.json", ojson{{"seed", seed}, {"exit_code", code}, {"reason", what}}.dump(2) + "\n");
     } catch (const std::exception&) {
     }
   };
@@ -846,7 +812,7 @@ int run_ensemble(const EnsembleOptions& opt) {
       if (forwarded > 0 && !is_complete(c.dir)) {
         end_progress_line();
         try {
-          write_atomically(c.dir / "failed.json",
+          write_text_atomically(c.dir / "failed.json",
                            ojson{{"seed", c.seed}, {"exit_code", code}, {"reason", "interrupted (" + what + ")"}}.dump(2) + "\n");
         } catch (const std::exception&) {
         }
@@ -910,7 +876,7 @@ int merge_ensembles(const std::vector<std::string>& dirs, const std::string& out
   std::optional<json> ref;
   fs::path ref_dir;
   for (const auto& s : sources) {
-    const auto c = read_json(s / "ensemble_config.json");
+    const auto c = read_json_file(s / "ensemble_config.json");
     if (!c) continue;
     if (!ref) {
       ref = c;
@@ -938,7 +904,7 @@ int merge_ensembles(const std::vector<std::string>& dirs, const std::string& out
         incomplete.try_emplace(sd.seed, sd.path);
         continue;
       }
-      const auto sum = read_json(sd.path / "summary.json");
+      const auto sum = read_json_file(sd.path / "summary.json");
       if (!sum) {
         std::cerr << "dempack ensemble merge: warning: unreadable " << (sd.path / "summary.json").string() << "; skipped\n";
         incomplete.try_emplace(sd.seed, sd.path);
@@ -1010,7 +976,7 @@ int merge_ensembles(const std::vector<std::string>& dirs, const std::string& out
   ojson from = ojson::array();
   for (const auto& d : dirs) from.push_back(fs::absolute(d, ec).string());
   config["merged_from"] = from;
-  write_atomically(out / "ensemble_config.json", config.dump(2) + "\n");
+  write_text_atomically(out / "ensemble_config.json", config.dump(2) + "\n");
 
   std::cerr << "dempack ensemble merge: " << complete.size() << " completed seed(s) from " << sources.size()
             << " folder(s), " << copied << " copied into " << out.string() << '\n';

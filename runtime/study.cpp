@@ -26,6 +26,7 @@
 //     against the numbers (2 standard errors as the significance threshold).
 // Exit: 0 ok; 1 some seed (or analysis, or figure) failed, the report lists it; 2 bad
 // input; 130 interrupted (re-run to resume).
+#include "runtime/files.hpp"
 #include "analysis/statistics.hpp"
 #include "runtime/study.hpp"
 
@@ -132,36 +133,6 @@ int available_cores() {
   return static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
 }
 
-std::optional<json> read_json_file(const fs::path& p) {
-  std::error_code ec;
-  if (!fs::is_regular_file(p, ec)) return std::nullopt;
-  std::ifstream f(p, std::ios::binary);
-  if (!f) return std::nullopt;
-  std::stringstream ss;
-  ss << f.rdbuf();
-  try {
-    return json::parse(ss.str());
-  } catch (const std::exception&) {
-    return std::nullopt;
-  }
-}
-
-void write_text_atomically(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".tmp-" + std::to_string(::getpid());
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) throw std::runtime_error("cannot write " + tmp.string());
-    f << text;
-    f.flush();
-    if (!f) throw std::runtime_error("write failed: " + tmp.string());
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    throw std::runtime_error("cannot rename " + tmp.string() + " to " + path.string());
-  }
-}
 
 // A JSON number, or null for NaN/inf (JSON has no NaN).
 ojson jnum(double v) { return std::isfinite(v) ? ojson(v) : ojson(nullptr); }
