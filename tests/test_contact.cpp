@@ -21,50 +21,19 @@
 #include "runtime/check.hpp"
 #include "runtime/engine.hpp"
 #include "runtime/scene.hpp"
+#include "tests/scene_fixtures.hpp"
 
 namespace dempack {
 namespace {
 
+using test::one_thread;
+using test::set_particles;
+
+// Every effect off, no walls, a 200 um box: each test switches on what it needs.
+SceneConfig bare_scene() { return test::quiet_scene(2e-4, 2e-4, false); }
+
 constexpr double kPi = std::numbers::pi;
 constexpr double kU = std::numeric_limits<double>::epsilon() / 2;  // unit round-off
-
-// A scene with every effect switched off and no walls: tests switch on what they need.
-SceneConfig bare_scene() {
-  SceneConfig sc;
-  sc.name = "test";
-  sc.width = 2e-4;
-  sc.height = 2e-4;
-  sc.walls = {false, false, false, false};
-  sc.effects.gravity = false;
-  sc.effects.normal_damping = false;
-  sc.effects.friction = false;
-  sc.effects.rotation = false;
-  sc.effects.attraction = false;
-  sc.effects.background_friction = false;
-  sc.epsilon_min = 0.0;
-  sc.stop = StopRule::Duration;
-  sc.trajectory_interval = 0;
-  sc.observables_interval = 0;
-  return sc;
-}
-
-void set_particles(SceneConfig& sc, const std::vector<ParticleInit>& p) {
-  sc.explicit_particles = p;
-  sc.count = static_cast<int>(p.size());
-  double rmin = p.front().r, rmax = p.front().r;
-  for (const auto& q : p) {
-    rmin = std::min(rmin, q.r);
-    rmax = std::max(rmax, q.r);
-  }
-  sc.radius_min = rmin;
-  sc.radius_max = rmax;
-}
-
-EngineOptions one_thread() {
-  EngineOptions o;
-  o.threads = 1;
-  return o;
-}
 
 bool same_bits(double a, double b) { return std::memcmp(&a, &b, sizeof(double)) == 0; }
 

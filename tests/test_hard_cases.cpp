@@ -19,47 +19,18 @@
 #include "runtime/check.hpp"
 #include "runtime/engine.hpp"
 #include "runtime/scene.hpp"
+#include "tests/scene_fixtures.hpp"
 
 namespace dempack {
 namespace {
 
+using test::one_thread;
+using test::set_particles;
+
+SceneConfig box_scene(double width, double height) { return test::quiet_scene(width, height, true, "hard"); }
+
 constexpr double kUm = 1e-6;
 constexpr double kPi = std::numbers::pi;
-
-// Every effect off, all four walls on, paper mass scale m = 4 (R / 1 um)^2 kg (the
-// SceneConfig default). Tests switch on what they need.
-SceneConfig box_scene(double width, double height) {
-  SceneConfig sc;
-  sc.name = "hard";
-  sc.width = width;
-  sc.height = height;
-  sc.walls = {true, true, true, true};
-  sc.effects.gravity = false;
-  sc.effects.normal_damping = false;
-  sc.effects.friction = false;
-  sc.effects.rotation = false;
-  sc.effects.attraction = false;
-  sc.effects.background_friction = false;
-  sc.epsilon_min = 0.0;
-  sc.stop = StopRule::Duration;
-  sc.trajectory_interval = 0;
-  sc.observables_interval = 0;
-  return sc;
-}
-
-void set_particles(SceneConfig& sc, const std::vector<ParticleInit>& p) {
-  sc.explicit_particles = p;
-  sc.count = static_cast<int>(p.size());
-  double rmin = p.front().r, rmax = p.front().r;
-  for (const auto& q : p) {
-    rmin = std::min(rmin, q.r);
-    rmax = std::max(rmax, q.r);
-  }
-  sc.radius_min = rmin;
-  sc.radius_max = rmax;
-}
-
-EngineOptions one_thread() { return EngineOptions{1, false}; }
 
 bool names_id(const std::string& msg, long long id) {
   return std::regex_search(msg, std::regex("(^|[^0-9.e+-])" + std::to_string(id) + "($|[^0-9.e])"));
