@@ -9,7 +9,7 @@ namespace dempack::kernels {
 namespace {
 
 template <class E, bool Gravity, bool Background>
-double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end) {
+Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end) {
   const double dtk = p.dt_kick, dtd = p.dt_drift;
   // Enabled walls: signed-distance origin, sign, and the normal towards the wall.
   struct WallDef { int axis; double origin, sign, nx, ny; };
@@ -26,6 +26,7 @@ double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       if (p.walls[k]) wall_index[w++] = k;
   }
   double maxd2 = 0.0;
+  double dx0 = 1e300, dx1 = -1e300, dy0 = 1e300, dy1 = -1e300;
   bool bad = false;
   for (std::size_t i = begin; i < end; ++i) {
     const double r = s.r[i];
@@ -78,8 +79,19 @@ double finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     const double d2 = ddx * ddx + ddy * ddy;
     bad |= !std::isfinite(d2) || !std::isfinite(vx) || !std::isfinite(vy);
     maxd2 = d2 > maxd2 ? d2 : maxd2;
+    dx0 = ddx < dx0 ? ddx : dx0;
+    dx1 = ddx > dx1 ? ddx : dx1;
+    dy0 = ddy < dy0 ? ddy : dy0;
+    dy1 = ddy > dy1 ? ddy : dy1;
   }
-  return bad ? std::nan("") : maxd2;
+  Motion m;
+  m.bad = bad;
+  m.max_d2 = maxd2;
+  m.dx_min = dx0;
+  m.dx_max = dx1;
+  m.dy_min = dy0;
+  m.dy_max = dy1;
+  return m;
 }
 
 template <class E>

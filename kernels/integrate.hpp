@@ -37,9 +37,29 @@ struct FinishKey {
   bool friction = false, rotation = false, gravity = false, background = false;
 };
 
-// Returns the largest squared displacement since the last list build in [begin, end)
-// (NaN if any position became non-finite).
-using FinishFn = double (*)(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end);
+// Displacements since the last list build over a range of particles: the largest
+// squared displacement and the bounding box of the displacement vectors. The box bounds
+// how much any pair can have approached (|d_i - d_j| <= its diagonal) even when the
+// whole bed moves together, e.g. in free fall (runtime/engine.cpp, rebuild rule).
+struct Motion {
+  // Default: the identity of `combine` (an empty range).
+  double max_d2 = 0.0;
+  double dx_min = 1e300, dx_max = -1e300, dy_min = 1e300, dy_max = -1e300;
+  bool bad = false;  // a position or velocity became non-finite
+  static Motion combine(const Motion& a, const Motion& b) {
+    Motion m;
+    m.bad = a.bad || b.bad;
+    m.max_d2 = a.max_d2 > b.max_d2 ? a.max_d2 : b.max_d2;
+    m.dx_min = a.dx_min < b.dx_min ? a.dx_min : b.dx_min;
+    m.dx_max = a.dx_max > b.dx_max ? a.dx_max : b.dx_max;
+    m.dy_min = a.dy_min < b.dy_min ? a.dy_min : b.dy_min;
+    m.dy_max = a.dy_max > b.dy_max ? a.dy_max : b.dy_max;
+    return m;
+  }
+};
+
+// Advances particles [begin, end) and returns their motion since the last list build.
+using FinishFn = Motion (*)(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end);
 FinishFn select_finish_kernel(const FinishKey& key);
 
 }  // namespace dempack::kernels

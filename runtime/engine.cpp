@@ -312,23 +312,33 @@ void Simulation::step() {
   if (deep_overlap_.load()) check_overlaps();
   t0 = Clock::now();
   step_params_.dt_kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt;
-  double maxd2 = 0.0;
+  kernels::Motion motion;
   arena_->execute([&] {
-    maxd2 = tbb::parallel_reduce(
-        tbb::blocked_range<std::size_t>(0, n, kGrain), 0.0,
-        [&](const auto& r, double acc) {
-          const double m = finish_fn_(store_, step_params_, r.begin(), r.end());
-          return (m > acc || m != m) ? m : acc;
+    motion = tbb::parallel_reduce(
+        tbb::blocked_range<std::size_t>(0, n, kGrain), kernels::Motion{},
+        [&](const auto& r, const kernels::Motion& acc) {
+          return kernels::Motion::combine(acc, finish_fn_(store_, step_params_, r.begin(), r.end()));
         },
-        [](double a, double b) { return (a > b || a != a) ? a : b; });
+        [](const kernels::Motion& a, const kernels::Motion& b) { return kernels::Motion::combine(a, b); });
   });
   times_.integrate += since(t0);
   ++steps_;
-  if (maxd2 != maxd2) fail_non_finite();
+  if (motion.bad) fail_non_finite();
   if (deep_overlap_.load()) check_overlaps();
   deep_overlap_.store(false);
-  const double half = 0.5 * policy_.skin;
-  if (maxd2 > half * half) need_rebuild_ = true;
+  // Rebuild rule: the list holds every pair within rc + skin at the build, so it stays
+  // valid while no pair can have approached by more than the skin. Two bounds on that
+  // approach |d_i - d_j| (d = displacement since the build), either one suffices:
+  //   2 max |d_i|                                   (classic Verlet rule), and
+  //   the diagonal of the displacements' bounding box (blind to a common motion, such
+  //   as the whole bed falling together, which changes no distance).
+  // Which pairs are listed never changes results (the summation order is by id, and a
+  // listed pair out of range contributes exactly nothing), only how often we rebuild.
+  const double skin2 = policy_.skin * policy_.skin;
+  const double classic = 4.0 * motion.max_d2;
+  const double sx = motion.dx_max - motion.dx_min, sy = motion.dy_max - motion.dy_min;
+  const double spread = n ? sx * sx + sy * sy : 0.0;
+  if (classic > skin2 && spread > skin2) need_rebuild_ = true;
 }
 
 void Simulation::run_steps(std::int64_t count) {
