@@ -49,7 +49,6 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       const double dist = (c - d.origin) * d.sign;
       double& delta = s.wall_delta[static_cast<std::size_t>(wall_index[w])][i];
       if (dist < r) {
-        if (r - dist > p.law.overlap_bound * r && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
         const auto f = wall_force<E>(p.law, dist, d.nx, d.ny, r, s.vx[i], s.vy[i], rw, s.m[i], delta);
         fx += f.fx;
         fy += f.fy;
@@ -70,6 +69,15 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     const double x = s.x[i] + vx * dtd, y = s.y[i] + vy * dtd;
     s.x[i] = x;
     s.y[i] = y;
+    // Guard: flag a wall overlap beyond the bound at the *new* position, the one the
+    // engine's check (runtime/engine.cpp) then examines: a disk flagged at its old
+    // position could have bounced back within the bound unseen (a single disk never
+    // triggers a list rebuild, whose check used to catch it).
+    for (int w = 0; w < nw; ++w) {
+      const WallDef& d = defs[w];
+      const double dist = ((d.axis == 0 ? x : y) - d.origin) * d.sign;
+      if (r - dist > p.law.overlap_bound * r && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
+    }
     if constexpr (E::rotation) {
       const double om = s.omega[i] + tq * s.inv_I[i] * dtk;
       s.omega[i] = om;
