@@ -140,8 +140,49 @@ void BM_Integrate(benchmark::State& st) {
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
 }
 
+// Per-effect cost: the same state (the attraction scene after the warm-up, all effects
+// on), stepped with one effect set at a time, so each row differs from "contacts only"
+// by exactly one effect's work. Each variant gets its own kernel instantiation (the
+// engine selects it from the set in use), so an effect that is off costs nothing. The
+// attraction row also pays for its longer neighbour list (cutoff 3 (R_i + R_j)).
+struct EffectVariant {
+  const char* name;
+  EffectSwitches on;  // gravity, normal_damping, friction, rotation, attraction, background_friction
+};
+const EffectVariant kVariants[] = {
+    {"contacts-only", {false, false, false, false, false, false}},
+    {"+gravity", {true, false, false, false, false, false}},
+    {"+normal-damping", {false, true, false, false, false, false}},
+    {"+friction", {false, false, true, false, false, false}},
+    {"+rotation", {false, false, false, true, false, false}},
+    {"+friction+rotation", {false, false, true, true, false, false}},
+    {"+attraction", {false, false, false, false, true, false}},
+    {"+background-friction", {false, false, false, false, false, true}},
+    {"all-on", {true, true, true, true, true, true}},
+};
+
+void BM_Effects(benchmark::State& st) {
+  Prepared& p = prepared(1);  // paper-mono-soft-eps10: every effect present
+  const EffectVariant& v = kVariants[st.range(0)];
+  st.SetLabel(v.name);
+  SceneConfig sc = p.scene;
+  sc.effects = v.on;
+  EngineOptions opt;
+  opt.threads = static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1));
+  Simulation sim(sc, p.sim->save_state(), opt);
+  for (auto _ : st) sim.step();
+  st.counters["particle_steps_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(sim.store().n), benchmark::Counter::kIsRate);
+  st.counters["pairs"] = static_cast<double>(sim.neighbors().pairs());
+}
+
+void variant_args(benchmark::internal::Benchmark* b) {
+  for (int i = 0; i < static_cast<int>(std::size(kVariants)); ++i) b->Arg(i);
+}
+
 }  // namespace
 
+BENCHMARK(BM_Effects)->Apply(variant_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_Step)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_PairKernel)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_NeighborBuild)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
