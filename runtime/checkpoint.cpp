@@ -296,8 +296,15 @@ Checkpoint decode_checkpoint(const std::string& bytes, const std::string& origin
 void write_checkpoint(const fs::path& dir, const Checkpoint& c) {
   const std::string data = encode_checkpoint(c);
   const fs::path tmp = dir / "checkpoint.tmp", cur = dir / "checkpoint.bin", prev = dir / "checkpoint.prev.bin";
-  write_file_synced(tmp, data);
   std::error_code ec;
+  try {
+    write_file_synced(tmp, data);
+  } catch (const CheckpointError& e) {
+    // A full disk or a file size limit: drop the partial file (it would only take space);
+    // checkpoint.bin and checkpoint.prev.bin have not been touched.
+    fs::remove(tmp, ec);
+    throw CheckpointError(std::string(e.what()) + " (checkpoint.bin and checkpoint.prev.bin, if any, are unchanged)");
+  }
   if (fs::exists(cur, ec)) {
     fs::rename(cur, prev, ec);
     if (ec) throw CheckpointError("cannot keep the previous checkpoint as " + prev.string() + ": " + ec.message());

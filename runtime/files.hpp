@@ -20,4 +20,9 @@ std::optional<nlohmann::json> read_json_file(const std::filesystem::path& path);
 // file or the new one, never a part. Throws std::runtime_error naming the path.
 void write_text_atomically(const std::filesystem::path& path, const std::string& text);
 
+// Empty when a file can be created and written (4 KiB) in the folder `dir`, else the
+// reason, naming the path (read-only file system, no permission, full disk, file size
+// limit). The probe file is removed again.
+std::string write_probe(const std::filesystem::path& dir);
+
 }  // namespace dempack

@@ -18,12 +18,26 @@
 //    therefore only reports frames that every element holds completely.
 //    HDF5 file locking is left at its default: while a writer process has the file
 //    open, other processes cannot open it.
+//  * Full disk: HDF5 cannot undo a flush that fails half-way (in-place metadata is
+//    rewritten while new blocks cannot be written), which leaves a file that no longer
+//    opens. So before each append the writer reserves file space beyond the allocated
+//    end (posix_fallocate of a bound on what the append can allocate): HDF5 then only
+//    writes into space that already exists. When the reservation fails (ENOSPC, or
+//    EFBIG under a file size limit), the append throws before HDF5 has touched
+//    anything, and the file stays as it was after the last flush, every frame readable.
+//    The unused reservation is cut off when the file is closed.
 #include "h5md.hpp"
 
+#include <fcntl.h>
 #include <hdf5.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <array>
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
 #include <iostream>
 #include <map>
 #include <stdexcept>
@@ -200,6 +214,22 @@ void write_variable_string(hid_t object, const std::string& name, const std::str
 
 constexpr hsize_t kSamplesPerChunk = 1024;
 constexpr hsize_t kMaxParticlesPerChunk = hsize_t{1} << 20;
+
+// Bounds on the file space one append can allocate (see "Full disk" above): the raw data
+// of a frame (64 bytes per particle: position, velocity, angle, spin, radius, id), twice,
+// plus new step/time chunks (8 KiB each, 12 of them when the frame count crosses a chunk)
+// and B-tree nodes and object-header blocks; an observable sample can create a series
+// (three 8 KiB chunks and their headers).
+constexpr std::uint64_t kMetadataReserve = std::uint64_t{1} << 20;
+std::uint64_t frame_reserve(std::size_t n) { return 2 * 64 * std::uint64_t{n} + kMetadataReserve; }
+constexpr std::uint64_t kObservableReserve = std::uint64_t{256} << 10;
+
+std::string byte_size(std::uint64_t b) {
+  char buf[32];
+  if (b >= (std::uint64_t{1} << 20)) std::snprintf(buf, sizeof buf, "%.1f MiB", static_cast<double>(b) / (1 << 20));
+  else std::snprintf(buf, sizeof buf, "%.0f KiB", static_cast<double>(b) / (1 << 10));
+  return buf;
+}
 
 // Dataset of shape [0, row...] growing along the first axis.
 Handle create_extensible(hid_t parent, const std::string& name, hid_t type,
@@ -416,12 +446,36 @@ struct H5mdWriter::Impl {
   std::size_t frames = 0;
   std::vector<double> pairs;  // interleaved (x, y) scratch for one frame
 
+  bool reserved = false;  // the file may extend beyond its allocated end (see reserve)
+
   hid_t open_file() const {
     if (!file) throw std::runtime_error("HDF5 file '" + path + "': writer is closed");
     return file.get();
   }
   void flush() const {
     check(H5Fflush(open_file(), H5F_SCOPE_GLOBAL), path, "cannot flush");
+  }
+  // Makes sure `bytes` of file space exist beyond HDF5's allocated end, so that the next
+  // append never needs new space (see "Full disk" above). Throws, before anything is
+  // written, when the disk is full or a file size limit is reached.
+  void reserve(std::uint64_t bytes, const std::string& what) {
+    const hid_t f = open_file();
+    haddr_t eoa = 0;
+    check(H5Fget_eoa(f, &eoa), path, "cannot query the allocated size");
+    void* handle = nullptr;
+    check(H5Fget_vfd_handle(f, H5P_DEFAULT, &handle), path, "cannot get the file descriptor");
+    const int fd = *static_cast<const int*>(handle);
+    const int rc = ::posix_fallocate(fd, static_cast<off_t>(eoa), static_cast<off_t>(bytes));
+    if (rc == 0) {
+      reserved = true;
+      return;
+    }
+    if (rc == EOPNOTSUPP || rc == EINVAL) return;  // no preallocation here: write unprotected
+    throw std::runtime_error("HDF5 file '" + path + "': cannot write " + what + ": reserving " + byte_size(bytes) +
+                             " failed (" + std::strerror(rc) +
+                             "; the disk is full or a file size limit is reached)" +
+                             (frames ? ". The " + std::to_string(frames) + " frame(s) written before stay readable"
+                                     : std::string()));
   }
   void close() {
     if (!file) return;
@@ -430,6 +484,19 @@ struct H5mdWriter::Impl {
     observables_group.reset();
     parameters.reset();
     if (file.close() < 0) fail(path, "cannot close");
+    if (reserved) cut_reservation();
+  }
+  // Cuts the unused reservation off a closed file: the file then ends where HDF5's
+  // allocated space ends, as if nothing had been reserved.
+  void cut_reservation() {
+    reserved = false;
+    Handle f(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+    haddr_t eoa = 0;
+    if (!f || H5Fget_eoa(f.get(), &eoa) < 0) return;  // best effort: trailing space is harmless
+    f.close();
+    struct stat st {};
+    if (::stat(path.c_str(), &st) == 0 && static_cast<haddr_t>(st.st_size) > eoa)
+      (void)::truncate(path.c_str(), static_cast<off_t>(eoa));
   }
 };
 
@@ -442,6 +509,7 @@ H5mdWriter::H5mdWriter(const std::string& path, std::size_t n_particles, double 
   w.n = n_particles;
   w.file = checked(H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose,
                    path, "cannot create file");
+  w.reserve(kMetadataReserve, "the file layout");
   const hid_t root = w.file.get();
 
   {
@@ -500,6 +568,8 @@ std::unique_ptr<H5mdWriter> H5mdWriter::reopen(const std::string& path, std::siz
   w.n = n_particles;
   w.file = checked(H5Fopen(path.c_str(), H5F_ACC_RDWR, H5P_DEFAULT), H5Fclose, path,
                    "cannot open for appending");
+  w.frames = frames;
+  w.reserve(kMetadataReserve, "the cut-back file");
   const hid_t root = w.file.get();
   Handle all = checked(H5Gopen2(root, "/particles/all", H5P_DEFAULT), H5Gclose, path,
                        "cannot open group '/particles/all'");
@@ -512,7 +582,6 @@ std::unique_ptr<H5mdWriter> H5mdWriter::reopen(const std::string& path, std::siz
   w.angular_velocity.open_truncated(all.get(), all_path, "angular_velocity", {n}, keep, path);
   w.radius.open_truncated(all.get(), all_path, "radius", {n}, keep, path);
   w.id.open_truncated(all.get(), all_path, "id", {n}, keep, path);
-  w.frames = frames;
   w.observables_group = checked(H5Gopen2(root, "observables", H5P_DEFAULT), H5Gclose, path,
                                 "cannot open group '/observables'");
   std::vector<std::string> names;
@@ -567,6 +636,7 @@ void H5mdWriter::append_frame(const FrameView& frame) {
       if (!pointer)
         throw std::invalid_argument("H5mdWriter::append_frame: FrameView::" + std::string(name) +
                                     " is null");
+  w.reserve(frame_reserve(w.n), "frame " + std::to_string(w.frames) + " (step " + std::to_string(frame.step) + ")");
 
   const hid_t f64 = Types<double>::memory();
   auto interleave = [&w](const double* a, const double* b) {
@@ -595,6 +665,7 @@ void H5mdWriter::append_observable(const std::string& name, const std::string& u
   if (name.empty() || name.find('/') != std::string::npos)
     throw std::invalid_argument("H5mdWriter::append_observable: invalid observable name '" +
                                 name + "'");
+  w.reserve(kObservableReserve, "observable '" + name + "' (step " + std::to_string(step) + ")");
   auto it = w.observables.find(name);
   if (it == w.observables.end()) {
     Series series;

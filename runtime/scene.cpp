@@ -18,6 +18,7 @@
 #include "runtime/scene.hpp"
 
 #include <algorithm>
+#include <cctype>
 #include <charconv>
 #include <cmath>
 #include <cstdio>
@@ -25,6 +26,7 @@
 #include <fstream>
 #include <limits>
 #include <map>
+#include <new>
 #include <numbers>
 #include <optional>
 #include <sstream>
@@ -385,12 +387,118 @@ std::string read_text(const fs::path& path) {
   return ss.str();
 }
 
+// TOML text must be UTF-8, and toml11 3.7 reads past the end of its buffer on some
+// invalid sequences (found by fuzzing: a literal string holding a lone lead byte, '\xd2',
+// then failed with std::length_error instead of a syntax error). Invalid UTF-8 is refused
+// before parsing.
+void check_utf8(std::string_view t, const std::string& name) {
+  int line = 1;
+  for (std::size_t i = 0; i < t.size();) {
+    const auto c = static_cast<unsigned char>(t[i]);
+    if (c < 0x80) {
+      line += c == '\n';
+      ++i;
+      continue;
+    }
+    const std::size_t len = c >= 0xC2 && c <= 0xDF ? 2 : c >= 0xE0 && c <= 0xEF ? 3 : c >= 0xF0 && c <= 0xF4 ? 4 : 0;
+    bool ok = len > 0 && i + len <= t.size();
+    for (std::size_t k = 1; ok && k < len; ++k) ok = (static_cast<unsigned char>(t[i + k]) & 0xC0) == 0x80;
+    if (ok) {
+      const auto c1 = static_cast<unsigned char>(t[i + 1]);
+      ok = !(c == 0xE0 && c1 < 0xA0) && !(c == 0xED && c1 > 0x9F) &&  // overlong, surrogates
+           !(c == 0xF0 && c1 < 0x90) && !(c == 0xF4 && c1 > 0x8F);    // overlong, > U+10FFFF
+    }
+    if (!ok) {
+      char hex[8];
+      std::snprintf(hex, sizeof hex, "0x%02x", c);
+      throw SceneError(name + ":" + std::to_string(line) + ": not valid UTF-8 (byte " + hex +
+                       "); scene files must be UTF-8 text");
+    }
+    i += len;
+  }
+}
+
+// toml11 parses nested arrays and inline tables recursively, and every table level is a
+// level of recursion again when the tree is merged or destroyed: a file nested a few
+// thousand levels deep (a = [[[[...]]]], or a key a.a.a... with that many parts) would
+// overflow the stack. A scene needs at most 4 levels, so deeper input is refused before
+// it is parsed. The scan skips strings and comments, counts open [ and { and the dots of
+// each chain of key parts (a float has at most one dot, so it never comes near the limit).
+constexpr int kMaxNesting = 64;
+
+void check_nesting(std::string_view t, const std::string& name) {
+  const auto is_bare = [](char c) { return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-'; };
+  int depth = 0, dots = 0, line = 1;
+  enum { None, Part, Dot } chain = None;  // within a chain of key parts a.b."c"
+  const auto too_deep = [&](const char* what) {
+    throw SceneError(name + ":" + std::to_string(line) + ": " + what + " nested deeper than " +
+                     std::to_string(kMaxNesting) + " levels (a scene needs at most 4)");
+  };
+  const auto part = [&] {
+    if (chain != Part && chain != Dot) dots = 0;
+    chain = Part;
+  };
+  for (std::size_t i = 0; i < t.size(); ++i) {
+    const char c = t[i];
+    if (c == '#') {
+      while (i + 1 < t.size() && t[i + 1] != '\n') ++i;
+      chain = None;
+    } else if (c == '"' || c == '\'') {  // a string: skip it (escapes only in "..." strings)
+      const bool multi = t.substr(i, 3) == std::string(3, c);
+      std::size_t j = i + (multi ? 3 : 1);
+      for (; j < t.size(); ++j) {
+        if (t[j] == '\n') {
+          ++line;
+          if (!multi) break;  // unterminated: toml11 reports it
+        } else if (c == '"' && t[j] == '\\') {
+          if (j + 1 < t.size() && t[j + 1] == '\n') ++line;
+          ++j;
+        } else if (t[j] == c && !multi) {
+          break;
+        } else if (multi && t.substr(j, 3) == std::string(3, c)) {
+          // Up to two more quotes before the closing three belong to the string.
+          for (int extra = 0; extra < 2 && j + 3 < t.size() && t[j + 3] == c; ++extra) ++j;
+          j += 2;
+          break;
+        }
+      }
+      i = std::min(j, t.size());
+      part();
+    } else if (is_bare(c)) {
+      part();
+    } else if (c == '.') {
+      if (chain == Part) {
+        chain = Dot;
+        if (++dots > kMaxNesting) too_deep("keys");
+      } else {
+        chain = None;
+      }
+    } else if (c == ' ' || c == '\t') {
+      // whitespace may separate key parts and dots: a . b
+    } else {
+      chain = None;
+      if (c == '\n') ++line;
+      if (c == '[' || c == '{') {
+        if (++depth > kMaxNesting) too_deep("arrays or inline tables");
+      } else if ((c == ']' || c == '}') && depth > 0) {
+        --depth;
+      }
+    }
+  }
+}
+
 Value parse_toml(const std::string& text, const std::string& name) {
+  check_utf8(text, name);
+  check_nesting(text, name);
   std::istringstream in(text);
   try {
     return toml::parse<toml::discard_comments, std::map, std::vector>(in, name);
   } catch (const toml::syntax_error& e) {
     throw SceneError(name + ": TOML syntax error:\n" + e.what());
+  } catch (const std::bad_alloc&) {
+    throw;
+  } catch (const std::exception& e) {  // anything else toml11 throws on bad text is bad input too
+    throw SceneError(name + ": TOML parser error: " + e.what());
   }
 }
 
@@ -463,6 +571,9 @@ void apply_override(Value& root, const std::string& text) {
     if (dot == std::string::npos) break;
     start = dot + 1;
   }
+  if (parts.size() > static_cast<std::size_t>(kMaxNesting))
+    throw SceneError(std::string(kOverrideOrigin) + "'" + text.substr(0, 40) + "...': the key has more than " +
+                     std::to_string(kMaxNesting) + " parts; scene keys have at most 3 dots (e.g. box.walls.left)");
   for (const auto& p : parts) {
     const bool ok = !p.empty() && std::all_of(p.begin(), p.end(), [](char c) {
       return std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-';
@@ -505,10 +616,9 @@ struct CsvRow {
   int line;
 };
 
-std::vector<CsvRow> read_csv_rows(const std::string& path) {
-  if (!fs::is_regular_file(path)) throw SceneError("particle CSV '" + path + "' not found");
-  std::ifstream in(path);
-  if (!in) throw SceneError("particle CSV '" + path + "': cannot open");
+// Parses CSV text; `path` names it in messages ("path:line: ...").
+std::vector<CsvRow> parse_csv_rows(const std::string& text, const std::string& path) {
+  std::istringstream in(text);
 
   static constexpr std::pair<std::string_view, double ParticleInit::*> kColumns[] = {
       {"x", &ParticleInit::x},         {"y", &ParticleInit::y},   {"r", &ParticleInit::r},
@@ -572,6 +682,16 @@ std::vector<CsvRow> read_csv_rows(const std::string& path) {
   }
   if (columns.empty()) throw SceneError("particle CSV '" + path + "': no header line (x,y,r,...)");
   return rows;
+}
+
+std::vector<CsvRow> read_csv_rows(const std::string& path) {
+  if (!fs::is_regular_file(path)) throw SceneError("particle CSV '" + path + "' not found");
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw SceneError("particle CSV '" + path + "': cannot open");
+  std::ostringstream ss;
+  ss << in.rdbuf();
+  if (in.bad()) throw SceneError("particle CSV '" + path + "': read error");
+  return parse_csv_rows(ss.str(), path);
 }
 
 // ---------------------------------------------------------------- conversion
@@ -705,7 +825,9 @@ std::vector<std::pair<ParticleInit, std::string>> SceneReader::explicit_particle
     } catch (const SceneError& e) {
       fail(*csv, key, e.what());
     }
-    for (const auto& r : rows) out.emplace_back(r.p, path + ":" + std::to_string(r.line));
+    // Row labels name the scene key too, like the CSV reader's own messages above.
+    const std::string prefix = where(*csv, origin_) + ": " + key + " = " + source_text(*csv) + ": ";
+    for (const auto& r : rows) out.emplace_back(r.p, prefix + path + ":" + std::to_string(r.line));
   } else if (const Value* list = find("particles.list")) {
     node = list;
     key = "particles.list";
@@ -999,6 +1121,12 @@ SceneConfig parse_scene(const std::string& toml_text, const std::string& origin,
 std::vector<ParticleInit> read_particle_csv(const std::string& path) {
   std::vector<ParticleInit> out;
   for (const auto& row : read_csv_rows(path)) out.push_back(row.p);
+  return out;
+}
+
+std::vector<ParticleInit> parse_particle_csv(const std::string& text, const std::string& origin) {
+  std::vector<ParticleInit> out;
+  for (const auto& row : parse_csv_rows(text, origin)) out.push_back(row.p);
   return out;
 }
 

@@ -120,4 +120,7 @@ SceneConfig parse_scene(const std::string& toml_text, const std::string& origin,
 // SI units). Throws SceneError naming the file and line.
 std::vector<ParticleInit> read_particle_csv(const std::string& path);
 
+// Same, from CSV text; `origin` names it in messages in place of a file name.
+std::vector<ParticleInit> parse_particle_csv(const std::string& text, const std::string& origin);
+
 }  // namespace dempack

@@ -9,6 +9,7 @@ packages=(
   libeigen3-dev libxsimd-dev libtbb-dev libhdf5-dev hdf5-tools
   libbenchmark-dev libgtest-dev libgmock-dev
   libcli11-dev libtoml11-dev nlohmann-json3-dev
+  clang libclang-rt-dev   # libFuzzer and the sanitizer runtimes (scripts/fuzz.sh; only recommended by clang)
   python3 python3-numpy python3-matplotlib python3-h5py
 )
 missing=()

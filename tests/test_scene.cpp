@@ -512,6 +512,53 @@ TEST(Validation, WrongTypes) {
   EXPECT_HAS(msg, "particles.count is missing");
 }
 
+// Found with the scene fuzz target (tests/fuzz/fuzz_scene.cpp, fed a deeply nested input):
+// nesting a few thousand levels deep overflowed the stack in toml11's recursive parser and
+// in the tree's destructor (SIGSEGV instead of exit 2). Deep input is now refused before
+// parsing; brackets and dots inside strings and comments do not count.
+TEST(Validation, DeepNestingIsRefusedNotACrash) {
+  auto msg = scene_error(kMinimal + "x = " + std::string(100000, '[') + std::string(100000, ']') + "\n");
+  EXPECT_HAS(msg, "test.toml:3: arrays or inline tables nested deeper than 64 levels");
+  std::string inline_tables = "x = ";
+  for (int i = 0; i < 5000; ++i) inline_tables += "{a = ";
+  msg = scene_error(kMinimal + inline_tables + "1" + std::string(5000, '}') + "\n");
+  EXPECT_HAS(msg, "nested deeper than 64 levels");
+  std::string key = "a";
+  for (int i = 0; i < 100000; ++i) key += ".a";
+  msg = scene_error(kMinimal + key + " = 1\n");
+  EXPECT_HAS(msg, "test.toml:3: keys nested deeper than 64 levels");
+  msg = scene_error(kMinimal + "[" + key + "]\n");
+  EXPECT_HAS(msg, "keys nested deeper than 64 levels");
+  msg = scene_error(kMinimal, {key + "=1"});
+  EXPECT_HAS(msg, "the key has more than 64 parts");
+  msg = scene_error(kMinimal, {"name=" + std::string(100000, '[')});
+  EXPECT_EQ(msg, "") << "a bare override value is a string";
+  // Strings and comments may hold any brackets and dots.
+  const std::string brackets(200, '[');
+  const std::string ok = "name = \"" + brackets + "\\\" " + std::string(200, '.') + "\"  # " + brackets + "\n" +
+                         "include_not = '''" + brackets + "'''''\n" + kMinimal;
+  msg = scene_error(ok);
+  EXPECT_HAS(msg, "unknown key 'include_not'") << "the nesting check must skip strings and comments";
+  EXPECT_NO_THROW(parse_scene("name = \"\"\"a\n" + brackets + "\"\"\"\"\"\n" + kMinimal, "t.toml"));
+}
+
+// Found by fuzzing (tests/fuzz/fuzz_scene.cpp): toml11 read past its buffer on a literal
+// string holding a lone UTF-8 lead byte and then threw std::length_error (exit 1, not 2).
+TEST(Validation, InvalidUtf8IsRefusedBeforeParsing) {
+  auto msg = scene_error("'\xd2'");
+  EXPECT_HAS(msg, "test.toml:1: not valid UTF-8 (byte 0xd2)");
+  msg = scene_error(kMinimal + "name = 'a\xd2'\n");
+  EXPECT_HAS(msg, "test.toml:3: not valid UTF-8 (byte 0xd2)");
+  for (const char* bad : {"\xc0\xaf", "\xed\xa0\x80", "\xf4\x90\x80\x80", "\xff", "\xe2\x82"})
+    EXPECT_HAS(scene_error(kMinimal + "# " + bad + "\n"), "not valid UTF-8") << bad;
+  msg = scene_error(kMinimal, {"name=\xd2"});
+  EXPECT_HAS(msg, "not valid UTF-8");
+  // Valid multi-byte text is fine: the micro sign in units, text in comments and names.
+  const auto cfg = parse_scene("name = \"s\xc3\xa9" "ance \xe2\x9c\x93 \xf0\x9f\x99\x82\"  # \xc2\xb5\n" + kMinimal +
+                               "radius = \"2 \xc2\xb5m\"\n", "t.toml");
+  EXPECT_EQ(cfg.radius_min, 2e-6);
+}
+
 struct RangeCase {
   std::string toml;  // appended to kMinimal-like scene
   std::string key;
