@@ -1,6 +1,7 @@
 // The `dempack` command line: run, check.
 #include <CLI/CLI.hpp>
 
+#include <csignal>
 #include <cstdio>
 #include <iostream>
 #include <string>
@@ -8,6 +9,7 @@
 
 #include "dempack_build_info.hpp"
 #include "analysis/analyze.hpp"
+#include "runtime/accuracy.hpp"
 #include "runtime/check.hpp"
 #include "runtime/ensemble.hpp"
 #include "runtime/study.hpp"
@@ -39,6 +41,9 @@ SceneConfig load(const SceneArgs& a) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  // A file size limit (ulimit -f) must make writes fail with EFBIG, reported with the
+  // path like a full disk, instead of killing the process with SIGXFSZ.
+  std::signal(SIGXFSZ, SIG_IGN);
   CLI::App app{"dempack: 2D discrete-element simulation of granular packing (see README.md)"};
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("dempack ") + DEMPACK_VERSION);
@@ -123,6 +128,20 @@ int main(int argc, char** argv) {
   study->add_option("--jobs", st.jobs, "concurrent runs (default: number of cores)");
   study->add_flag("--yes", st.yes, "do not ask before a long study");
 
+  AccuracyOptions acc;
+  auto* accuracy = app.add_subcommand("accuracy", "sweep dt, attraction cutoff, skin and sort interval: cost against error (DIR/accuracy.{csv,md,json,png})");
+  accuracy->add_option("scene", acc.scene_path, "scene file")->required();
+  accuracy->add_option("--set", acc.sets, "override a scene key (repeatable)");
+  accuracy->add_option("--out", acc.out_dir, "output folder (default: out/accuracy-<scene>[-quick])");
+  accuracy->add_flag("--quick", acc.quick, "small version of the scene (300 disks, 0.5 ms horizon): seconds");
+  accuracy->add_option("--repeats", acc.repeats, "timed runs per setting, median (default 3)");
+  accuracy->add_option("--threads", acc.threads, "worker threads (default: all cores)");
+  accuracy->add_option("--horizon", acc.horizon, "simulated time of each run after the warm-up (default 1 ms, quick 0.5 ms)");
+  accuracy->add_option("--warmup", acc.warmup, "simulated time at the scene's dt before the sweep (default: half the free-fall time of the box)");
+  accuracy->add_option("--knobs", acc.knobs, "comma list of knobs to sweep: dt, cutoff, skin, sort, precision, mode (default all)");
+  accuracy->add_flag("--no-plot", [&acc](std::int64_t) { acc.plot = false; }, "do not write accuracy.png");
+  accuracy->add_flag("--quiet", acc.quiet, "no progress output");
+
   CLI11_PARSE(app, argc, argv);
   const std::string self = argv[0];
 
@@ -176,6 +195,7 @@ int main(int argc, char** argv) {
       st.dempack_binary = self;
       return run_study(st);
     }
+    if (*accuracy) return run_accuracy(acc);
   } catch (const SceneError& e) {
     std::cerr << "dempack: " << e.what() << '\n';
     return kExitBadInput;

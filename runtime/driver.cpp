@@ -186,7 +186,13 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     out.exit_code = kExitError;
     return out;
   }
+  if (const std::string why = write_probe(dir); !why.empty()) {  // unwritable or full: say so now
+    std::cerr << "dempack: output folder " << dir.string() << " is not writable: " << why << '\n';
+    out.exit_code = kExitError;
+    return out;
+  }
   fs::remove(dir / "summary.json", ec);  // a stale summary must not mark this run complete
+  for (const char* f : {"failure.json", "last_good.bin"}) fs::remove(dir / f, ec);  // of an earlier guard stop
   if (!resume)  // checkpoints of an earlier run in this folder must not be resumed into this one
     for (const char* f : {"checkpoint.bin", "checkpoint.prev.bin", "checkpoint.tmp"}) fs::remove(dir / f, ec);
   SignalGuard signals(opt.handle_signals);
@@ -306,7 +312,8 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     scene_abs = fs::absolute(sc.source_path).lexically_normal().string();
     scene_text = read_text_file(sc.source_path);
   }
-  auto save_checkpoint = [&] {
+  // A checkpoint of `engine` with the driver state it was taken with.
+  auto make_checkpoint = [&](EngineState engine, double peak_k, double peak_t, std::uint64_t frames, std::uint64_t nsamples) {
     Checkpoint c;
     c.meta.version = DEMPACK_VERSION;
     c.meta.build = DEMPACK_BUILD_FLAGS;
@@ -316,21 +323,48 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     c.meta.overrides = opt.scene_overrides;
     c.meta.scene_fingerprint = scene_fingerprint(sc);
     c.meta.seed = sc.seed;
-    c.driver.peak_kinetic = peak;
-    c.driver.peak_time = t_peak;
-    c.driver.frames = traj ? traj->frames_written() : 0;
-    c.driver.samples = traj ? samples : 0;
+    c.driver.peak_kinetic = peak_k;
+    c.driver.peak_time = peak_t;
+    c.driver.frames = frames;
+    c.driver.samples = nsamples;
     c.driver.write_trajectory = opt.write_trajectory;
     c.driver.force = opt.force;
     c.driver.deterministic = opt.engine.deterministic;
     c.driver.checkpoint_every = opt.checkpoint_every > 0 ? opt.checkpoint_every : 0.0;
-    c.engine = sim.save_state();
-    write_checkpoint(dir, c);
+    c.engine = std::move(engine);
+    return c;
+  };
+  auto save_checkpoint = [&] {
+    write_checkpoint(dir, make_checkpoint(sim.save_state(), peak, t_peak, traj ? traj->frames_written() : 0, traj ? samples : 0));
     last_checkpoint = sim.steps();
   };
+  // The last good state (guard stop): an in-memory copy of the full state at the start
+  // of a stepping chunk, taken when at least kGoodEvery steps have passed since the last
+  // one (a copy costs about one step; chunks are at most a few hundred steps). Two are
+  // kept, because a guard stop in the first step of a chunk can reject the chunk's own
+  // starting positions; the newer one with a step count below the failing step is saved.
+  struct GoodState {
+    bool valid = false;
+    EngineState engine;
+    double peak = 0, t_peak = 0;
+    std::uint64_t frames = 0, samples = 0;
+  };
+  constexpr std::int64_t kGoodEvery = 50;
+  GoodState good_new, good_old;
+  auto keep_good_state = [&] {
+    if (good_new.valid && sim.steps() - good_new.engine.steps < kGoodEvery) return;
+    good_old = std::move(good_new);
+    good_new.valid = true;
+    good_new.engine = sim.save_state();
+    good_new.peak = peak;
+    good_new.t_peak = t_peak;
+    good_new.frames = traj ? traj->frames_written() : 0;
+    good_new.samples = traj ? samples : 0;
+  };
+  SimulationError::Details failure_details;
   const bool periodic = opt.checkpoint_every > 0;
   std::string stop_reason = sc.stop == StopRule::Duration ? "duration" : "time_cap";
-  std::string failure;
+  std::string failure, checkpoint_failure;
   int stopped_by = 0;
   try {
     while (sim.steps() < total) {
@@ -344,6 +378,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
       const std::int64_t ckpt_at = periodic ? next_checkpoint_step(s, opt.checkpoint_every, dt) : -1;
       if (periodic) next = std::min(next, ckpt_at);
       if (opt.handle_signals) next = std::min(next, s + kSignalChunk);
+      keep_good_state();
       sim.run_steps(next - s);
       const std::int64_t now = sim.steps();
       if (frame_every && now % frame_every == 0) write_frame();
@@ -367,8 +402,9 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
       if (periodic && now == ckpt_at) {
         try {
           save_checkpoint();
-        } catch (const CheckpointError& e) {
-          std::cerr << "dempack: warning: checkpoint not written: " << e.what() << '\n';
+        } catch (const CheckpointError& e) {  // full disk: stop, the last checkpoint stays valid
+          checkpoint_failure = e.what();
+          break;
         }
       }
       if (opt.handle_signals && g_signal.load(std::memory_order_relaxed) != 0) {
@@ -378,6 +414,17 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     }
   } catch (const SimulationError& e) {
     failure = e.what();
+    failure_details = e.details();
+  }
+  if (!checkpoint_failure.empty()) {
+    if (traj) traj->close();
+    std::cerr << "dempack: error: checkpoint not written: " << checkpoint_failure << "\n  stopped at step "
+              << sim.steps()
+              << (traj ? "; frames written so far stay readable in " + (dir / "trajectory.h5").string() : "")
+              << (last_checkpoint >= 0 ? "; once there is space, resume with: dempack run --resume " + dir.string() : "")
+              << '\n';
+    out.exit_code = kExitError;
+    return out;
   }
   if (stopped_by != 0 && failure.empty()) {
     if (!opt.quiet) std::cerr << '\n';
@@ -398,8 +445,55 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   prog.update(static_cast<double>(sim.steps()) / static_cast<double>(std::max<std::int64_t>(total, 1)), sim.time(), sim.steps(), true);
   if (!failure.empty()) {
     if (traj) traj->close();
-    std::cerr << "dempack: simulation stopped: " << failure << "\n  frames written so far stay readable in "
-              << (dir / "trajectory.h5").string() << '\n';
+    // Save the last good state as DIR/last_good.bin (the checkpoint format; `--resume`
+    // reads only checkpoint.bin, which this leaves alone: resuming from the good state
+    // unchanged would replay the failure bit for bit) and describe the stop in
+    // DIR/failure.json.
+    const std::int64_t fail_step = failure_details.step >= 0 ? failure_details.step : sim.steps();
+    const GoodState* good = good_new.valid && good_new.engine.steps < fail_step   ? &good_new
+                            : good_old.valid && good_old.engine.steps < fail_step ? &good_old
+                                                                                  : nullptr;
+    std::string saved;
+    if (good) {
+      try {
+        write_text_atomically(dir / "last_good.bin",
+                              encode_checkpoint(make_checkpoint(good->engine, good->peak, good->t_peak, good->frames, good->samples)));
+        saved = (dir / "last_good.bin").string();
+      } catch (const std::exception& e) {
+        std::cerr << "dempack: warning: last good state not saved: " << e.what() << '\n';
+      }
+    }
+    nlohmann::json f;
+    f["message"] = failure;
+    f["kind"] = failure_details.kind;
+    f["step"] = fail_step;
+    f["time_s"] = static_cast<double>(fail_step) * dt;
+    f["particle_ids"] = failure_details.ids;
+    f["likely_cause"] = failure_details.cause;
+    f["last_good_state"] = saved.empty() ? nlohmann::json(nullptr)
+                                         : nlohmann::json{{"file", "last_good.bin"},
+                                                          {"step", good->engine.steps},
+                                                          {"time_s", static_cast<double>(good->engine.steps) * dt}};
+    f["trajectory"] = traj ? nlohmann::json("trajectory.h5") : nlohmann::json(nullptr);
+    f["scene"] = sc.name;
+    f["scene_file"] = sc.source_path;
+    f["seed"] = sc.seed;
+    f["dt_s"] = dt;
+    f["max_overlap_fraction"] = sc.max_overlap_fraction;
+    f["version"] = DEMPACK_VERSION;
+    bool wrote_failure = true;
+    try {
+      write_text_atomically(dir / "failure.json", f.dump(2) + "\n");
+    } catch (const std::exception& e) {
+      wrote_failure = false;
+      std::cerr << "dempack: warning: failure.json not written: " << e.what() << '\n';
+    }
+    std::cerr << "dempack: simulation stopped: " << failure << '\n';
+    if (!saved.empty())
+      std::cerr << "  last good state (step " << good->engine.steps << ", t = " << static_cast<double>(good->engine.steps) * dt
+                << " s) saved in " << saved << '\n';
+    if (wrote_failure) std::cerr << "  details in " << (dir / "failure.json").string() << '\n';
+    if (traj) std::cerr << "  frames written so far stay readable in " << (dir / "trajectory.h5").string() << '\n';
     out.exit_code = kExitSimulationError;
     return out;
   }

@@ -369,11 +369,13 @@ void Simulation::fail_non_finite() {
       const auto j = static_cast<std::size_t>(list_.j[k]);
       if (s.id[j] > s.id[i] && s.x_ref[j] == s.x_ref[i] && s.y_ref[j] == s.y_ref[i]) {
         m << "; particles " << s.id[i] << " and " << s.id[j] << " had coincident centres";
-        throw SimulationError(m.str());
+        throw SimulationError(m.str(), {"coincident_centres", steps_, time(), {s.id[i], s.id[j]},
+                                        "coincident centres: the contact normal is undefined"});
       }
     }
   m << ". Likely cause: the time step is too large for the stiffness (run `dempack check`), or the initial state is invalid";
-  throw SimulationError(m.str());
+  throw SimulationError(m.str(), {"non_finite", steps_, time(), bad,
+                                  "the time step is too large for the stiffness, or the initial state is invalid"});
 }
 
 double Simulation::max_relative_overlap() const {
@@ -451,7 +453,9 @@ void Simulation::check_overlaps() {
       << " wall by " << 100.0 * worst_wall << "% of its radius (bound: " << 100.0 * bound << "%, "
       << (steps_ == 0 ? "initial states" : "run.max_overlap_fraction")
       << "). Likely cause: contacts too soft for the impact speeds (kn, mass scale) or dt too large; run `dempack check`";
-    throw SimulationError(m.str());
+    throw SimulationError(m.str(), {"wall_overlap", steps_, time(), {s.id[wslot]},
+                                    std::string("overlap of the ") + names[wall] +
+                                        " wall beyond the bound: contacts too soft for the impact speeds (kn, mass scale) or dt too large"});
   }
   if (worst <= bound && worst < 2.0) return;
   const double dx = s.x[wj] - s.x[wi], dy = s.y[wj] - s.y[wi];
@@ -466,7 +470,10 @@ void Simulation::check_overlaps() {
   }
   m << ". Likely cause: " << (steps_ == 0 ? "an invalid initial state (explicit particles overlap too deeply)"
                                            : "contacts too soft for the impact speeds (kn, mass scale) or dt too large; run `dempack check`");
-  throw SimulationError(m.str());
+  throw SimulationError(m.str(), {d == 0.0 ? "coincident_centres" : "pair_overlap", steps_, time(), {s.id[wi], s.id[wj]},
+                                  d == 0.0 ? "coincident centres: the contact normal is undefined"
+                                  : steps_ == 0 ? "an invalid initial state (explicit particles overlap too deeply)"
+                                                : "contacts too soft for the impact speeds (kn, mass scale) or dt too large"});
 }
 
 std::pair<double, double> Simulation::kinetic_energy() const {

@@ -30,10 +30,24 @@
 namespace dempack {
 
 // A run stopped by the engine's guard (non-finite state, coincident centres, overlap
-// beyond the bound). The message names the particles (by id), the step and the likely cause.
+// beyond the bound). The message names the particles (by id), the step and the likely
+// cause; the guard also gives them as fields (failure.json of `dempack run`).
 class SimulationError : public std::runtime_error {
  public:
+  struct Details {
+    std::string kind;                // "non_finite", "coincident_centres", "pair_overlap", "wall_overlap"; "" = other
+    std::int64_t step = -1;          // the engine's step count when it stopped
+    double time = 0.0;               // step * dt (s)
+    std::vector<std::int64_t> ids;   // the particles named (non_finite: all non-finite ones)
+    std::string cause;               // the likely cause, in words
+  };
   using std::runtime_error::runtime_error;
+  SimulationError(const std::string& message, Details details)
+      : std::runtime_error(message), details_(std::move(details)) {}
+  const Details& details() const { return details_; }
+
+ private:
+  Details details_;
 };
 
 struct EngineOptions {
