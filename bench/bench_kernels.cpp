@@ -180,8 +180,37 @@ void variant_args(benchmark::internal::Benchmark* b) {
   for (int i = 0; i < static_cast<int>(std::size(kVariants)); ++i) b->Arg(i);
 }
 
+// The machine's gather rate, the limit of the pair kernel (docs/performance.md): W-wide
+// gathers of doubles with random 32-bit indices from an array that fits in L1 (32 KiB)
+// or in L2 (512 KiB), summed so nothing is optimised away.
+void BM_Gather(benchmark::State& st) {
+  const std::size_t n = static_cast<std::size_t>(st.range(0));
+  avec<double> src(n, 1.0);
+  std::vector<std::int32_t> idx(1 << 16);
+  std::uint64_t h = 0x9E3779B97F4A7C15ull;
+  for (auto& v : idx) {
+    h ^= h << 13;
+    h ^= h >> 7;
+    h ^= h << 17;
+    v = static_cast<std::int32_t>(h % n);
+  }
+  simd::Vd a0(0.0), a1(0.0), a2(0.0), a3(0.0);  // four chains: the adds never limit the rate
+  for (auto _ : st) {
+    for (std::size_t k = 0; k + 4 * simd::W <= idx.size(); k += 4 * simd::W) {
+      a0 = a0 + simd::gather(src.data(), idx.data() + k);
+      a1 = a1 + simd::gather(src.data(), idx.data() + k + simd::W);
+      a2 = a2 + simd::gather(src.data(), idx.data() + k + 2 * simd::W);
+      a3 = a3 + simd::gather(src.data(), idx.data() + k + 3 * simd::W);
+    }
+    benchmark::DoNotOptimize(a0 + a1 + a2 + a3);
+  }
+  st.counters["elements_per_s"] = benchmark::Counter(static_cast<double>(st.iterations()) * static_cast<double>(idx.size()),
+                                                      benchmark::Counter::kIsRate);
+}
+
 }  // namespace
 
+BENCHMARK(BM_Gather)->Arg(4096)->Arg(65536)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_Effects)->Apply(variant_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_Step)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_PairKernel)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
