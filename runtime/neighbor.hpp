@@ -14,7 +14,9 @@
 //
 // A pair (i, j) is listed when d_ij < rc_ij + skin, with rc_ij = cutoff_factor (R_i+R_j)
 // when the attraction is on and R_i + R_j (contact only) when it is off. The list stays
-// valid until some particle has moved more than skin/2 since the build, because no pair
+// valid while no pair can have approached by more than the skin (runtime/engine.cpp checks
+// two bounds on |d_i - d_j|: 2 max |d| and the displacements' bounding-box diagonal). The
+// classic form of the rule: until some particle has moved more than skin/2, because no pair
 // can then have approached by more than the skin.
 //
 // Tangential history lives per list slot (`delta`) and is carried across rebuilds and
