@@ -25,28 +25,15 @@
 #include "runtime/accuracy.hpp"
 #include "runtime/driver.hpp"
 #include "runtime/scene.hpp"
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
+using testio::quote;
+using testio::slurp;
 const std::string kScenes = std::string(DEMPACK_SOURCE_DIR) + "/scenes/";
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-std::string quote(const std::string& s) {
-  std::string q = "'";
-  for (char c : s) {
-    if (c == '\'') q += "'\\''";
-    else q += c;
-  }
-  return q + "'";
-}
 
 struct Cli {
   int status = -1;

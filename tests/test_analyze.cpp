@@ -26,28 +26,15 @@
 #include "analysis/analyze.hpp"
 #include "analysis/observables.hpp"
 #include "runtime/h5md.hpp"
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
+using testio::quote;
+using testio::slurp;
 using nlohmann::json;
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-std::string quote(const std::string& s) {
-  std::string q = "'";
-  for (char c : s) {
-    if (c == '\'') q += "'\\''";
-    else q += c;
-  }
-  return q + "'";
-}
 
 struct Result {
   int status = -1;

@@ -26,25 +26,17 @@
 #include "runtime/engine.hpp"
 #include "runtime/h5md.hpp"
 #include "runtime/scene.hpp"
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
+using testio::slurp;
+using testio::spit;
 
 const std::vector<std::string> kSmall = {"particles.count=250", "box.width=\"100 um\"", "box.height=\"80 um\""};
 const std::string kScene = std::string(DEMPACK_SOURCE_DIR) + "/scenes/paper-poly-soft-eps10.toml";
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-void spit(const fs::path& p, const std::string& s) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f << s;
-}
 
 // ---- engine level -------------------------------------------------------------
 

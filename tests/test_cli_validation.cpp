@@ -13,23 +13,14 @@
 #include <sstream>
 #include <string>
 #include <vector>
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-void spit(const fs::path& p, const std::string& s) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f << s;
-}
+using testio::slurp;
+using testio::spit;
 
 std::string sh_quote(const std::string& s) {
   std::string q = "'";

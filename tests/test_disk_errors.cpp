@@ -29,23 +29,14 @@
 #include "runtime/checkpoint.hpp"
 #include "runtime/files.hpp"
 #include "runtime/h5md.hpp"
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-void spit(const fs::path& p, const std::string& s) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f << s;
-}
+using testio::slurp;
+using testio::spit;
 
 #define EXPECT_HAS(text, part) EXPECT_NE((text).find(part), std::string::npos) << "lacks \"" << (part) << "\":\n" << (text)
 

@@ -30,6 +30,7 @@
 #include "runtime/ensemble.hpp"
 #include "runtime/h5md.hpp"
 #include "runtime/scene.hpp"
+#include "tests/test_io.hpp"
 
 extern char** environ;
 
@@ -37,6 +38,7 @@ namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
+using testio::slurp;
 using json = nlohmann::json;
 
 const std::string kScene = std::string(DEMPACK_SOURCE_DIR) + "/scenes/demo.toml";
@@ -47,13 +49,6 @@ const std::vector<std::string> kPhysicsKeys = {"packing_density",   "packing_den
                                                "coordination_number", "kinetic_energy_J",
                                                "kinetic_energy_rotational_J", "top_height_m",
                                                "simulated_time_s", "steps"};
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
 
 json read_json(const fs::path& p) { return json::parse(slurp(p)); }
 

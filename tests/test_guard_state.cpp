@@ -24,28 +24,15 @@
 #include "runtime/engine.hpp"
 #include "runtime/h5md.hpp"
 #include "runtime/scene.hpp"
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
+using testio::slurp;
+using testio::quote;
 const std::string kScenes = std::string(DEMPACK_SOURCE_DIR) + "/scenes/";
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-std::string quote(const std::string& s) {
-  std::string q = "'";
-  for (char c : s) {
-    if (c == '\'') q += "'\\''";
-    else q += c;
-  }
-  return q + "'";
-}
 
 struct Cli {
   int status = -1;

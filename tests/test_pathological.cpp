@@ -23,11 +23,13 @@
 #include "runtime/engine.hpp"
 #include "runtime/h5md.hpp"
 #include "runtime/scene.hpp"
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
+using testio::quote;
 constexpr double kUm = 1e-6;
 const std::string kScenes = std::string(DEMPACK_SOURCE_DIR) + "/scenes/";
 
@@ -288,16 +290,6 @@ struct CliResult {
   int status = -1;
   std::string out, err;
 };
-
-std::string quote(const std::string& s) {
-  std::string q = "'";
-  for (char c : s) {
-    if (c == '\'') q += "'\\''";
-    else q += c;
-  }
-  q += '\'';
-  return q;
-}
 
 CliResult run_cli(const std::vector<std::string>& args, const Scratch& tmp) {
   std::string cmd = "cd ";

@@ -22,11 +22,13 @@
 #include <nlohmann/json.hpp>
 
 #include "runtime/h5md.hpp"
+#include "tests/test_io.hpp"
 
 namespace dempack {
 namespace {
 
 namespace fs = std::filesystem;
+using testio::slurp;
 using json = nlohmann::json;
 
 const std::vector<std::string> kQuickScenes = {
@@ -34,13 +36,6 @@ const std::vector<std::string> kQuickScenes = {
     "paper-poly-soft", "paper-poly-soft-eps10", "paper-poly-hard", "paper-poly-hard-eps10"};
 const std::vector<std::string> kQuickSensitivity = {"sens-mass-c25-eps0", "sens-mass-c25-eps10",
                                                     "sens-restitution-e0.5-eps0", "sens-restitution-e0.5-eps10"};
-
-std::string slurp(const fs::path& p) {
-  std::ifstream f(p, std::ios::binary);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
 
 // Runs a shell command with stdin from /dev/null and both outputs to `log`; returns the
 // exit status (or -1 when the shell itself failed).
