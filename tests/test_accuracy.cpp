@@ -33,24 +33,9 @@ namespace {
 namespace fs = std::filesystem;
 using testio::quote;
 using testio::slurp;
+using testio::Cli;
+using testio::run_cli;
 const std::string kScenes = std::string(DEMPACK_SOURCE_DIR) + "/scenes/";
-
-struct Cli {
-  int status = -1;
-  std::string out, err;
-};
-
-Cli run_cli(const std::vector<std::string>& args, const fs::path& tmp) {
-  std::string cmd = "cd " + quote(DEMPACK_SOURCE_DIR) + " && " + quote(DEMPACK_BINARY);
-  for (const auto& a : args) cmd += " " + quote(a);
-  cmd += " >" + quote((tmp / "cli.out").string()) + " 2>" + quote((tmp / "cli.err").string());
-  const int raw = std::system(cmd.c_str());
-  Cli r;
-  r.status = WIFEXITED(raw) ? WEXITSTATUS(raw) : -1;
-  r.out = slurp(tmp / "cli.out");
-  r.err = slurp(tmp / "cli.err");
-  return r;
-}
 
 // Splits one CSV line (fields may be quoted, with "" for a quote).
 std::vector<std::string> csv_split(const std::string& line) {

@@ -31,25 +31,10 @@ namespace {
 
 namespace fs = std::filesystem;
 using testio::slurp;
+using testio::Cli;
+using testio::run_cli;
 using testio::quote;
 const std::string kScenes = std::string(DEMPACK_SOURCE_DIR) + "/scenes/";
-
-struct Cli {
-  int status = -1;
-  std::string out, err;
-};
-
-Cli run_cli(const std::vector<std::string>& args, const fs::path& tmp) {
-  std::string cmd = "cd " + quote(DEMPACK_SOURCE_DIR) + " && " + quote(DEMPACK_BINARY);
-  for (const auto& a : args) cmd += " " + quote(a);
-  cmd += " >" + quote((tmp / "cli.out").string()) + " 2>" + quote((tmp / "cli.err").string());
-  const int raw = std::system(cmd.c_str());
-  Cli r;
-  r.status = WIFEXITED(raw) ? WEXITSTATUS(raw) : -1;
-  r.out = slurp(tmp / "cli.out");
-  r.err = slurp(tmp / "cli.err");
-  return r;
-}
 
 // Two soft 2 um disks flying at each other at 0.5 m/s each, 196 um apart: they meet
 // after about 200 steps, and the contact (m_eff = 8 kg, k_n = 1e11 N/m) would squeeze
