@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "dempack_build_info.hpp"
+#include "runtime/fnv.hpp"
 
 namespace dempack {
 
@@ -87,23 +88,6 @@ class Reader {
   const std::string& bytes;
   std::size_t end_;
   std::string origin_;
-};
-
-struct Fnv {
-  std::uint64_t h = 0xcbf29ce484222325ull;
-  template <class T>
-  void add(const T& v) {
-    unsigned char b[sizeof(T)];
-    std::memcpy(b, &v, sizeof(T));
-    for (unsigned char c : b) {
-      h ^= c;
-      h *= 0x100000001b3ull;
-    }
-  }
-  void add_str(const std::string& s) {
-    add(static_cast<std::uint64_t>(s.size()));
-    for (char c : s) add(c);
-  }
 };
 
 std::string errno_text() { return std::strerror(errno); }

@@ -13,6 +13,7 @@
 #include <tbb/parallel_reduce.h>
 
 #include "runtime/placement.hpp"
+#include "runtime/fnv.hpp"
 
 namespace dempack {
 
@@ -23,18 +24,6 @@ constexpr std::size_t kPairGrain = 256;   // pair batches per task
 using Clock = std::chrono::steady_clock;
 double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
-struct Fnv {
-  std::uint64_t h = 0xcbf29ce484222325ull;
-  template <class T>
-  void add(const T& v) {
-    unsigned char b[sizeof(T)];
-    std::memcpy(b, &v, sizeof(T));
-    for (unsigned char c : b) {
-      h ^= c;
-      h *= 0x100000001b3ull;
-    }
-  }
-};
 }  // namespace
 
 std::string ResolvedEffects::describe() const {
