@@ -25,7 +25,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     for (int k = 0; k < 4; ++k)
       if (p.walls[k]) wall_index[w++] = k;
   }
-  double maxd2 = 0.0;
+  double maxd2 = 0.0, secd2 = 0.0;
   double dx0 = 1e300, dx1 = -1e300, dy0 = 1e300, dy1 = -1e300;
   bool bad = false;
   for (std::size_t i = begin; i < end; ++i) {
@@ -86,7 +86,12 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     const double ddx = x - s.x_ref[i], ddy = y - s.y_ref[i];
     const double d2 = ddx * ddx + ddy * ddy;
     bad |= !std::isfinite(d2) || !std::isfinite(vx) || !std::isfinite(vy);
-    maxd2 = d2 > maxd2 ? d2 : maxd2;
+    if (d2 > maxd2) {
+      secd2 = maxd2;
+      maxd2 = d2;
+    } else if (d2 > secd2) {
+      secd2 = d2;
+    }
     dx0 = ddx < dx0 ? ddx : dx0;
     dx1 = ddx > dx1 ? ddx : dx1;
     dy0 = ddy < dy0 ? ddy : dy0;
@@ -95,6 +100,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   Motion m;
   m.bad = bad;
   m.max_d2 = maxd2;
+  m.second_d2 = secd2;
   m.dx_min = dx0;
   m.dx_max = dx1;
   m.dy_min = dy0;

@@ -37,19 +37,25 @@ struct FinishKey {
   bool friction = false, rotation = false, gravity = false, background = false;
 };
 
-// Displacements since the last list build over a range of particles: the largest
-// squared displacement and the bounding box of the displacement vectors. The box bounds
+// Displacements since the last list build over a range of particles: the two largest
+// squared displacements and the bounding box of the displacement vectors. A pair can have
+// approached by at most |d_i| + |d_j|, so by at most the sum of the two largest
+// displacements (tighter than twice the largest when one disk is an outlier). The box bounds
 // how much any pair can have approached (|d_i - d_j| <= its diagonal) even when the
 // whole bed moves together, e.g. in free fall (runtime/engine.cpp, rebuild rule).
 struct Motion {
   // Default: the identity of `combine` (an empty range).
-  double max_d2 = 0.0;
+  double max_d2 = 0.0;     // the largest |d|^2
+  double second_d2 = 0.0;  // the second largest |d|^2 (over distinct particles)
   double dx_min = 1e300, dx_max = -1e300, dy_min = 1e300, dy_max = -1e300;
   bool bad = false;  // a position or velocity became non-finite
   static Motion combine(const Motion& a, const Motion& b) {
     Motion m;
     m.bad = a.bad || b.bad;
     m.max_d2 = a.max_d2 > b.max_d2 ? a.max_d2 : b.max_d2;
+    const double lo = a.max_d2 > b.max_d2 ? b.max_d2 : a.max_d2;
+    const double s2 = a.second_d2 > b.second_d2 ? a.second_d2 : b.second_d2;
+    m.second_d2 = lo > s2 ? lo : s2;
     m.dx_min = a.dx_min < b.dx_min ? a.dx_min : b.dx_min;
     m.dx_max = a.dx_max > b.dx_max ? a.dx_max : b.dx_max;
     m.dy_min = a.dy_min < b.dy_min ? a.dy_min : b.dy_min;

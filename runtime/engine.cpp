@@ -318,13 +318,15 @@ void Simulation::step() {
   // Rebuild rule: the list holds every pair within rc + skin at the build, so it stays
   // valid while no pair can have approached by more than the skin. Two bounds on that
   // approach |d_i - d_j| (d = displacement since the build), either one suffices:
-  //   2 max |d_i|                                   (classic Verlet rule), and
+  //   |d_1| + |d_2|, the two largest displacements (the classic Verlet rule, 2 max |d|,
+  //   made tighter: a pair's approach is at most |d_i| + |d_j|), and
   //   the diagonal of the displacements' bounding box (blind to a common motion, such
   //   as the whole bed falling together, which changes no distance).
   // Which pairs are listed never changes results (the summation order is by id, and a
   // listed pair out of range contributes exactly nothing), only how often we rebuild.
   const double skin2 = policy_.skin * policy_.skin;
-  const double classic = 4.0 * motion.max_d2;
+  const double top2 = std::sqrt(motion.max_d2) + std::sqrt(motion.second_d2);
+  const double classic = top2 * top2;
   const double sx = motion.dx_max - motion.dx_min, sy = motion.dy_max - motion.dy_min;
   const double spread = n ? sx * sx + sy * sy : 0.0;
   if (classic > skin2 && spread > skin2) need_rebuild_ = true;

@@ -117,6 +117,9 @@ class Simulation {
   double skin() const { return policy_.skin; }
   int threads() const { return threads_; }
   bool deterministic() const { return opt_.deterministic; }
+  // False once the displacements since the last build may have let a pair approach by
+  // the skin: the next step rebuilds the list before it is used.
+  bool list_valid() const { return !need_rebuild_; }
   long long placement_attempts() const { return placement_attempts_; }
   std::size_t list_builds() const { return list_.builds; }
 

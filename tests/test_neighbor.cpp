@@ -321,8 +321,11 @@ TEST(Neighbor, EngineRebuildsBeforeAnyPairIsMissed) {
             << "step " << step << ": the list is not symmetric for ids " << s.id[j] << "-" << s.id[i];
       }
   };
-  double prev_max = 0.0;
-  std::size_t prev_builds = sim.list_builds();
+  // The invariant: whenever the engine holds its list valid (no rebuild pending), every
+  // pair within its cutoff is listed. The rebuild rule (two largest displacements, or the
+  // displacements' bounding box) may keep a list beyond the classic max |d| <= skin/2, so
+  // such steps are checked too and counted.
+  std::size_t beyond_classic = 0;
   for (int k = 0; k < 150; ++k) {
     const ParticleStore& s = sim.store();
     double m2 = 0.0;
@@ -330,20 +333,21 @@ TEST(Neighbor, EngineRebuildsBeforeAnyPairIsMissed) {
       const double dx = s.x[i] - s.x_ref[i], dy = s.y[i] - s.y_ref[i];
       m2 = std::max(m2, dx * dx + dy * dy);
     }
-    prev_max = std::sqrt(m2);
-    if (prev_max <= half) {
+    if (sim.list_valid()) {
       check_complete(s, sim.neighbors(), sim.steps());
       if (testing::Test::HasFatalFailure()) return;
       ++checked;
+      if (std::sqrt(m2) > half) ++beyond_classic;
     } else {
       ++pending;
+      const std::size_t before = sim.list_builds();
+      sim.step();
+      ASSERT_EQ(sim.list_builds(), before + 1) << "a pending rebuild was not done at step " << k;
+      continue;
     }
-    prev_builds = sim.list_builds();
     sim.step();
-    if (prev_max > half) {
-      ASSERT_GT(sim.list_builds(), prev_builds) << "moved " << prev_max / kUm << " um > skin/2 but no rebuild at step " << k;
-    }
   }
+  RecordProperty("steps_kept_beyond_classic_rule", static_cast<int>(beyond_classic));
   EXPECT_GT(checked, 100u);
   EXPECT_GT(pending, 3u) << "the run should have needed several rebuilds";
   EXPECT_LT(sim.list_builds(), 100u) << "the list should not be rebuilt every step";
