@@ -490,6 +490,7 @@ struct EnsembleResult {
   std::vector<std::string> problems;  // seeds that could not be analysed
   json ensemble_json;               // DIR/<name>/ensemble.json (empty if none)
   std::vector<std::uint64_t> failed_seeds;
+  std::vector<std::string> failure_notes;  // one line per failed seed, for the report
   ojson out;                        // study_analysis.json
   std::vector<RdfPeak> peaks15, peaks_fin;  // monosized
   double cap_s = kNaN;
@@ -511,6 +512,31 @@ struct EnsembleResult {
     return k;
   }
 };
+
+
+// The line of a run's log that says why it stopped ("dempack: simulation stopped: ..."),
+// else its last non-empty line.
+std::string stop_line(const std::string& log_tail) {
+  std::istringstream in(log_tail);
+  std::string line, last, stop;
+  while (std::getline(in, line)) {
+    if (line.find_first_not_of(" \t") == std::string::npos) continue;
+    last = line;
+    if (stop.empty() && line.find("dempack:") != std::string::npos) stop = line;
+  }
+  const std::string& pick = stop.empty() ? last : stop;
+  const auto b = pick.find_first_not_of(" \t");
+  return b == std::string::npos ? std::string() : pick.substr(b);
+}
+
+void collect_failures(EnsembleResult& E) {
+  E.failed_seeds.clear();
+  E.failure_notes.clear();
+  for (const auto& f : read_seed_failures(E.dir, E.spec ? E.spec->seeds : std::vector<std::uint64_t>{})) {
+    E.failed_seeds.push_back(f.seed);
+    E.failure_notes.push_back(f.note);
+  }
+}
 
 // Local maxima of g near 2R, 2 sqrt(3) R and 4R: the largest g within +-0.1 (2R) of the
 // expected distance, at an interior ring of that window, above 1 and above both window ends.
@@ -1527,11 +1553,7 @@ void write_report(const Study& st, std::vector<std::string>& embedded) {
   std::vector<std::string> problems;
   for (const auto& E : st.results) {
     if (!E.run_error.empty()) problems.push_back(E.spec->name + ": " + E.run_error);
-    if (E.ensemble_json.is_object() && E.ensemble_json.contains("failed_seeds"))
-      for (const auto& f : E.ensemble_json["failed_seeds"]) {
-        std::string why = f.value("reason", std::string("failed"));
-        problems.push_back(E.spec->name + ", seed " + f["seed"].dump() + ": " + why);
-      }
+    for (const auto& f : E.failure_notes) problems.push_back(E.spec->name + ", " + f);
     for (const auto& p : E.problems) problems.push_back(E.spec->name + ": " + p);
   }
   for (const auto& p : st.analysis_errors) problems.push_back(p);
@@ -1716,12 +1738,8 @@ int run_paper_study(const StudyOptions& opt) {
   // ---- analyses
   std::cerr << "\ndempack study: analysing the seeds\n";
   for (auto& E : st.results) {
-    if (const auto ej = read_json_file(E.dir / "ensemble.json")) {
-      E.ensemble_json = *ej;
-      if (ej->contains("failed_seeds"))
-        for (const auto& f : (*ej)["failed_seeds"])
-          if (f.contains("seed") && f["seed"].is_number_unsigned()) E.failed_seeds.push_back(f["seed"].get<std::uint64_t>());
-    }
+    if (const auto ej = read_json_file(E.dir / "ensemble.json")) E.ensemble_json = *ej;
+    collect_failures(E);
     if (!E.failed_seeds.empty()) any_failure = true;
     // The seeds ensemble.json aggregated (every complete seed folder), so the tables and
     // ensemble.json agree.
@@ -1777,6 +1795,30 @@ int run_study(const StudyOptions& opt) {
     return kExitBadInput;
   }
   return run_paper_study(opt);
+}
+
+std::vector<SeedFailure> read_seed_failures(const fs::path& dir, const std::vector<std::uint64_t>& planned) {
+  std::vector<SeedFailure> out;
+  auto add = [&](std::uint64_t seed, const std::string& reason, const std::string& log_tail) {
+    const std::string why = stop_line(log_tail);
+    out.push_back({seed, "seed " + std::to_string(seed) + ": " + reason + (why.empty() ? "" : " (" + why + ")")});
+  };
+  if (const auto ej = read_json_file(dir / "ensemble.json"); ej && ej->is_object() && ej->contains("failed_seeds")) {
+    for (const auto& f : (*ej)["failed_seeds"])
+      if (f.contains("seed") && f["seed"].is_number_unsigned())
+        add(f["seed"].get<std::uint64_t>(), f.value("reason", std::string("failed")), f.value("log_tail", std::string()));
+    return out;
+  }
+  for (const auto seed : planned) {
+    const fs::path sd = dir / ("seed-" + std::to_string(seed));
+    const auto status = read_json_file(sd / "failed.json");
+    if (!status || !status->is_object()) continue;
+    std::string tail;
+    std::ifstream log(sd / "run.log");
+    for (std::string l; std::getline(log, l);) tail += l + "\n";
+    add(seed, status->value("reason", std::string("failed")), tail);
+  }
+  return out;
 }
 
 }  // namespace dempack

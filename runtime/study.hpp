@@ -2,7 +2,10 @@
 // figures and report.md.
 #pragma once
 
+#include <cstdint>
+#include <filesystem>
 #include <string>
+#include <vector>
 
 namespace dempack {
 
@@ -16,5 +19,15 @@ struct StudyOptions {
 };
 
 int run_study(const StudyOptions& opt);
+
+// The failed seeds of one ensemble folder and why each stopped, for the study's report.
+// They come from DIR/ensemble.json when some seed completed; when none did there is no
+// ensemble.json, and the seeds' own failed.json and run.log are read (only the seeds in
+// `planned`). `note` is "seed K: REASON (the run's stop line)".
+struct SeedFailure {
+  std::uint64_t seed = 0;
+  std::string note;
+};
+std::vector<SeedFailure> read_seed_failures(const std::filesystem::path& dir, const std::vector<std::uint64_t>& planned);
 
 }  // namespace dempack

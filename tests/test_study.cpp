@@ -22,6 +22,7 @@
 #include <nlohmann/json.hpp>
 
 #include "runtime/h5md.hpp"
+#include "runtime/study.hpp"
 #include "tests/test_io.hpp"
 
 namespace dempack {
@@ -252,6 +253,41 @@ TEST(StudyQuick, EndToEndWithResume) {
   }
   if (!HasFailure()) fs::remove_all(q.base);
   if (!figures) GTEST_SKIP() << "python3 with matplotlib, h5py and numpy is not available: figure checks skipped";
+}
+
+// An ensemble none of whose seeds completed has no ensemble.json; its failures must still
+// reach the report, read from the seeds' failed.json and run.log (a full study met this:
+// both seeds of sens-mass-c25-eps10 were stopped by the overlap guard, and the report said
+// "0 failed").
+TEST(StudyFailures, ReadFromSeedFoldersWhenNoSeedCompleted) {
+  const fs::path dir = fs::temp_directory_path() / ("dempack-test-study-failures-" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir / "seed-0");
+  fs::create_directories(dir / "seed-1");
+  fs::create_directories(dir / "seed-7");  // not planned: ignored
+  testio::spit(dir / "seed-0" / "failed.json", R"({"seed": 0, "exit_code": 4, "reason": "exit code 4"})");
+  testio::spit(dir / "seed-0" / "run.log",
+               "warning: two-body impact overlaps reach 157 %\n"
+               "dempack: simulation stopped: step 8312 (t = 0.008312 s): particles 670 and 2089 overlap\n"
+               "  frames written so far stay readable\n");
+  testio::spit(dir / "seed-7" / "failed.json", R"({"seed": 7, "exit_code": 4, "reason": "exit code 4"})");
+  // seed-1 has no failed.json (still running, or interrupted): not a failure.
+  auto f = read_seed_failures(dir, {0, 1, 2});
+  ASSERT_EQ(f.size(), 1u);
+  EXPECT_EQ(f[0].seed, 0u);
+  EXPECT_EQ(f[0].note,
+            "seed 0: exit code 4 (dempack: simulation stopped: step 8312 (t = 0.008312 s): particles 670 and 2089 "
+            "overlap)");
+
+  // Once some seed completed, ensemble.json is the record (it lists the same fields).
+  testio::spit(dir / "ensemble.json",
+               R"({"failed_seeds": [{"seed": 1, "exit_code": 1, "reason": "exit code 1",)"
+               R"( "log_tail": "dempack: disk full\n"}]})");
+  f = read_seed_failures(dir, {0, 1, 2});
+  ASSERT_EQ(f.size(), 1u);
+  EXPECT_EQ(f[0].seed, 1u);
+  EXPECT_EQ(f[0].note, "seed 1: exit code 1 (dempack: disk full)");
+  fs::remove_all(dir);
 }
 
 TEST(StudyCli, UnknownStudyExitsTwo) {
