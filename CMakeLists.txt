@@ -47,6 +47,13 @@ file(GLOB DEMPACK_CORE_SOURCES CONFIGURE_DEPENDS
      ${PROJECT_SOURCE_DIR}/runtime/*.cpp
      ${PROJECT_SOURCE_DIR}/analysis/*.cpp)
 add_library(dempack_core STATIC ${DEMPACK_CORE_SOURCES})
+# GCC 12's SLP vectorizer fuses the scalar reference's adjacent fx/fy results into
+# vfmaddsub even under -ffp-contract=off, and the reference must match the SIMD kernel
+# bit for bit (tests/test_contact.cpp). No other translation unit holds a fused op
+# (checked with objdump when this was found).
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  set_source_files_properties(${PROJECT_SOURCE_DIR}/kernels/pair_kernel.cpp PROPERTIES COMPILE_OPTIONS -fno-tree-slp-vectorize)
+endif()
 target_include_directories(dempack_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_options(dempack_core PUBLIC ${DEMPACK_FLAGS} -Wall -Wextra
                        $<$<CXX_COMPILER_ID:GNU>:-Wno-maybe-uninitialized>)

@@ -78,7 +78,7 @@ void BM_PairKernel(benchmark::State& st) {
   const auto law = law_params(p.scene);
   for (auto _ : st) {
     fn(s, l, law, 0, l.pair_batches());
-    benchmark::DoNotOptimize(l.pfx.data());
+    benchmark::DoNotOptimize(l.pres.data());
   }
   st.counters["particle_steps_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);

@@ -73,7 +73,11 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     // engine's check (runtime/engine.cpp) then examines: a disk flagged at its old
     // position could have bounced back within the bound unseen (a single disk never
     // triggers a list rebuild, whose check used to catch it).
-    for (int w = 0; w < nw; ++w) {
+    // Only a disk within r of a wall can overlap it at all, so one test (the same as
+    // `near` above, at the new position) skips the loop for almost every disk: the loop
+    // was a quarter of this pass.
+    const bool near_new = x < r || x > p.width - r || y < r || y > p.height - r;
+    for (int w = 0; near_new && w < nw; ++w) {
       const WallDef& d = defs[w];
       const double dist = ((d.axis == 0 ? x : y) - d.origin) * d.sign;
       if (r - dist > p.law.overlap_bound * r && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);

@@ -36,9 +36,9 @@ void scalar_loop(const ParticleStore& s, NeighborList& l, const LawParams& p, st
     const auto f = pair_force<E>(p, s.x[j] - s.x[i], s.y[j] - s.y[i], s.vx[i] - s.vx[j], s.vy[i] - s.vy[j],
                                  s.r[i] + s.r[j], wsum, meff, delta);
     if (E::friction) l.delta[q] = delta;
-    l.pfx[q] = f.fx;
-    l.pfy[q] = f.fy;
-    l.pft[q] = f.ft;
+    l.pres[3 * q] = f.fx;
+    l.pres[3 * q + 1] = f.fy;
+    l.pres[3 * q + 2] = f.ft;
   }
 }
 

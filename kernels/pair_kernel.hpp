@@ -6,7 +6,7 @@
 // translation units (pair_kernel_*.cpp) to keep the build parallel and light.
 //
 // A step evaluates every pair once, in SIMD batches of W pairs, into the pair's own
-// result slots (NeighborList::pfx/pfy/pft), then each particle sums its pairs in the
+// result slots (NeighborList::pres), then each particle sums its pairs in the
 // order of its full list (ascending partner id): see `sum_pairs_of`. The sum is part of
 // the finish kernel's pass over the particles.
 #pragma once
@@ -53,9 +53,10 @@ inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) {
     // +1 for the owner, -1 for the partner: multiplying by -1 is an exact negation, and
     // a branch here would be mispredicted about half the time.
     const double sign = static_cast<double>(1 - 2 * (c & 1));
-    r.fx += sign * l.pfx[q];
-    r.fy += sign * l.pfy[q];
-    r.ft += l.pft[q];
+    const double* res = l.pres.data() + 3 * q;
+    r.fx += sign * res[0];
+    r.fy += sign * res[1];
+    r.ft += res[2];
   }
   return r;
 }

@@ -40,9 +40,8 @@ bool pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
     deep = deep || (dx * dx + dy * dy < lim * lim);
     const auto f = pair_force<E>(p, dx, dy, dvx, dvy, ri + rj, wsum, meff, delta);
     if constexpr (E::friction) delta.store_aligned(list.delta.data() + k);
-    f.fx.store_aligned(list.pfx.data() + k);
-    f.fy.store_aligned(list.pfy.data() + k);
-    f.ft.store_aligned(list.pft.data() + k);
+    // The three results of the batch, interleaved into pres (3 per pair).
+    simd::store_interleaved3(list.pres.data() + 3 * k, f.fx, f.fy, f.ft);
   }
   return xsimd::any(deep);
 }

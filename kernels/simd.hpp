@@ -40,4 +40,35 @@ inline Vd gather(const double* src, const std::int32_t* idx) {
 
 inline Vd select(const Md& m, const Vd& a, const Vd& b) { return xsimd::select(m, a, b); }
 
+// Stores a, b, c interleaved: out[3l] = a[l], out[3l + 1] = b[l], out[3l + 2] = c[l] for
+// every lane l (3 W doubles; out needs no alignment). On AVX-512 this is six two-source
+// permutes and three full stores; elsewhere a lane loop through the stack.
+inline void store_interleaved3(double* out, const Vd& a, const Vd& b, const Vd& c) {
+#if defined(__AVX512F__)
+  static_assert(W == 8);
+  // Indices 0-7 take the first source, 8-15 the second. Step 1 places a and b, step 2
+  // fills the c slots; "0" marks a slot the next step overwrites.
+  alignas(64) static constexpr std::int64_t k1[3][8] = {
+      {0, 8, 0, 1, 9, 0, 2, 10}, {0, 3, 11, 0, 4, 12, 0, 5}, {13, 0, 6, 14, 0, 7, 15, 0}};
+  alignas(64) static constexpr std::int64_t k2[3][8] = {
+      {0, 1, 8, 3, 4, 9, 6, 7}, {10, 1, 2, 11, 4, 5, 12, 7}, {0, 13, 2, 3, 14, 5, 6, 15}};
+  const __m512d va = a, vb = b, vc = c;
+  for (int v = 0; v < 3; ++v) {
+    const __m512i i1 = _mm512_load_si512(k1[v]), i2 = _mm512_load_si512(k2[v]);
+    const __m512d ab = _mm512_permutex2var_pd(va, i1, vb);
+    _mm512_storeu_pd(out + 8 * v, _mm512_permutex2var_pd(ab, i2, vc));
+  }
+#else
+  alignas(64) double ta[W], tb[W], tc[W];
+  a.store_aligned(ta);
+  b.store_aligned(tb);
+  c.store_aligned(tc);
+  for (std::size_t l = 0; l < W; ++l) {
+    out[3 * l] = ta[l];
+    out[3 * l + 1] = tb[l];
+    out[3 * l + 2] = tc[l];
+  }
+#endif
+}
+
 }  // namespace dempack::simd

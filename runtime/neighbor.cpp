@@ -30,6 +30,10 @@ inline std::int32_t padded(std::int32_t c) {
 struct ClassGrid {
   double rmax = 0;
   double c = 1, x0 = 0, y0 = 0;
+  // 1 / c. Cells are assigned and searched with the same multiplication (x - x0) * inv_c,
+  // a monotone function of x, so a search range [lo, hi] maps to exactly the cells that
+  // can hold an item in it; a division per bound was most of the candidate scan's cost.
+  double inv_c = 1;
   int nx = 1, ny = 1;
   std::vector<std::int32_t> cell_start;  // nx*ny + 1
   std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot in a cell
@@ -94,16 +98,17 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
     const double max_cells = 4.0 * static_cast<double>(n) + 16.0;
     while (((bx1[k] - bx0[k]) / g.c + 1) * ((by1[k] - by0[k]) / g.c + 1) > max_cells) g.c *= 2;
     (void)span;
-    g.nx = static_cast<int>((bx1[k] - bx0[k]) / g.c) + 1;
-    g.ny = static_cast<int>((by1[k] - by0[k]) / g.c) + 1;
+    g.inv_c = 1.0 / g.c;
+    g.nx = static_cast<int>((bx1[k] - bx0[k]) * g.inv_c) + 1;
+    g.ny = static_cast<int>((by1[k] - by0[k]) * g.inv_c) + 1;
     g.cell_start.assign(static_cast<std::size_t>(g.nx) * static_cast<std::size_t>(g.ny) + 1, 0);
   }
   std::vector<std::int32_t> cell_of(n, -1);
   for (std::size_t i = 0; i < n; ++i) {
     auto& g = se.grids[static_cast<std::size_t>(cls[i])];
     if (!std::isfinite(s.x[i]) || !std::isfinite(s.y[i])) continue;
-    const int cx = std::min(g.nx - 1, static_cast<int>((s.x[i] - g.x0) / g.c));
-    const int cy = std::min(g.ny - 1, static_cast<int>((s.y[i] - g.y0) / g.c));
+    const int cx = std::min(g.nx - 1, static_cast<int>((s.x[i] - g.x0) * g.inv_c));
+    const int cy = std::min(g.ny - 1, static_cast<int>((s.y[i] - g.y0) * g.inv_c));
     cell_of[i] = cy * g.nx + cx;
     ++g.cell_start[static_cast<std::size_t>(cell_of[i]) + 1];
   }
@@ -139,8 +144,12 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
 // Appends (partner id, slot) of every listed partner j != i, from every class within i's
 // reach of that class. The test runs on the grid's contiguous copies with a branchless
 // append, so scanning a cell costs a few loads per candidate and no mispredicted branch.
+//
+// `out` is a buffer that only grows; `used` is its logical size. A row's candidates are
+// written in place and the buffer is never shrunk, so no append zero-fills memory that the
+// next row overwrites (that fill was a tenth of the scan).
 inline void collect_partners(const Search& se, const ParticleStore& s, const ListPolicy& p, std::size_t i,
-                             std::vector<std::pair<std::int64_t, std::int32_t>>& out) {
+                             std::vector<std::pair<std::int64_t, std::int32_t>>& out, std::size_t& used) {
   const double xi = s.x[i], yi = s.y[i], ri = s.r[i];
   const std::int64_t me = s.id[i];
   const double f = p.attraction ? p.cutoff_factor : 1.0;
@@ -148,10 +157,10 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
     if (g.items.empty()) continue;
     const double reach = pair_cut(p, ri + g.rmax);
     const double reach2 = reach * reach;
-    const int cx0 = std::max(0, static_cast<int>(std::floor((xi - reach - g.x0) / g.c)));
-    const int cx1 = std::min(g.nx - 1, static_cast<int>(std::floor((xi + reach - g.x0) / g.c)));
-    const int cy0 = std::max(0, static_cast<int>(std::floor((yi - reach - g.y0) / g.c)));
-    const int cy1 = std::min(g.ny - 1, static_cast<int>(std::floor((yi + reach - g.y0) / g.c)));
+    const int cx0 = std::max(0, static_cast<int>(std::floor((xi - reach - g.x0) * g.inv_c)));
+    const int cx1 = std::min(g.nx - 1, static_cast<int>(std::floor((xi + reach - g.x0) * g.inv_c)));
+    const int cy0 = std::max(0, static_cast<int>(std::floor((yi - reach - g.y0) * g.inv_c)));
+    const int cy1 = std::min(g.ny - 1, static_cast<int>(std::floor((yi + reach - g.y0) * g.inv_c)));
     for (int cy = cy0; cy <= cy1; ++cy) {
       const double ylo = g.y0 + cy * g.c, yhi = ylo + g.c;
       const double dyc = std::max({0.0, ylo - yi, yi - yhi});
@@ -160,20 +169,21 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
       // contiguous range of items. hw is inflated by a rounding margin, so no cell that
       // can hold a listed partner is ever left out.
       const double hw = std::sqrt(reach2 - dyc * dyc) * (1.0 + 1e-12) + 1e-18;
-      const int a = std::max(cx0, static_cast<int>(std::floor((xi - hw - g.x0) / g.c)));
-      const int b = std::min(cx1, static_cast<int>(std::floor((xi + hw - g.x0) / g.c)));
+      const int a = std::max(cx0, static_cast<int>(std::floor((xi - hw - g.x0) * g.inv_c)));
+      const int b = std::min(cx1, static_cast<int>(std::floor((xi + hw - g.x0) * g.inv_c)));
       if (a > b) continue;
       const auto k0 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + a)]);
       const auto k1 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + b) + 1]);
-      std::size_t w = out.size();
-      out.resize(w + (k1 - k0));
+      if (out.size() < used + (k1 - k0)) out.resize(std::max(2 * out.size(), used + (k1 - k0) + 1024));
+      auto* dst = out.data();
+      std::size_t w = used;
       for (std::size_t k = k0; k < k1; ++k) {
         const double dx = g.ix[k] - xi, dy = g.iy[k] - yi;
         const double c = f * (ri + g.ir[k]) + p.skin;
-        out[w] = {g.iid[k], g.items[k]};
+        dst[w] = {g.iid[k], g.items[k]};
         w += (dx * dx + dy * dy < c * c) & (g.iid[k] != me);
       }
-      out.resize(w);
+      used = w;
     }
   }
 }
@@ -273,13 +283,13 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
     BlockOut& out = blocks[b];
     const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
-    out.items.clear();
     out.counts.resize(i1 - i0);
+    std::size_t used = 0;  // out.items is a grow-only buffer: entries [0, used) are this block's
     for (std::size_t i = i0; i < i1; ++i) {
-      const std::size_t first = out.items.size();
-      collect_partners(se, s, p, i, out.items);
-      sort_by_id(out.items.data() + first, out.items.data() + out.items.size());
-      out.counts[i - i0] = static_cast<std::int32_t>(out.items.size() - first);
+      const std::size_t first = used;
+      collect_partners(se, s, p, i, out.items, used);
+      sort_by_id(out.items.data() + first, out.items.data() + used);
+      out.counts[i - i0] = static_cast<std::int32_t>(used - first);
     }
   });
 
@@ -312,9 +322,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   list.pi.assign(npad, static_cast<std::int32_t>(n));
   list.pj.assign(npad, 0);
   list.delta.assign(npad, 0.0);
-  list.pfx.resize(npad);  // results: written by every evaluation before they are read
-  list.pfy.resize(npad);
-  list.pft.resize(npad);
+  list.pres.resize(3 * npad);  // results: written by every evaluation before they are read
 
   // Full list and owned pairs, with history from the old pair list.
   tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {

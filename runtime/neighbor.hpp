@@ -55,7 +55,14 @@ struct NeighborList {
   std::vector<std::int32_t> pair_start;  // n + 1: pairs owned by each slot (unpadded)
   avec<std::int32_t> pi, pj;             // owner and partner slots; padding lanes (ghost, 0)
   avec<double> delta;                    // tangential elongation per pair
-  avec<double> pfx, pfy, pft;            // last evaluation: force on the owner, tangential component
+  // Last evaluation, three doubles per pair side by side (pair q at 3q): the force on the
+  // owner (x, y) and the tangential component. Interleaved, so that the finish pass, which
+  // visits a particle's pairs in partner-id order (scattered q), touches one cache line
+  // per pair instead of three.
+  avec<double> pres;
+  double pfx(std::size_t q) const { return pres[3 * q]; }
+  double pfy(std::size_t q) const { return pres[3 * q + 1]; }
+  double pft(std::size_t q) const { return pres[3 * q + 2]; }
   std::size_t builds = 0;
 
   std::size_t entries() const { return count.empty() ? 0 : static_cast<std::size_t>(start.back()); }
@@ -79,7 +86,7 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
 struct NeighborScratch {
   NeighborList previous;
   struct Block {
-    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle
+    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see counts)
     std::vector<std::int32_t> counts;
   };
   std::vector<Block> blocks;

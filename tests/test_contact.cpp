@@ -598,10 +598,10 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
         << "slot " << i;
   }
   ASSERT_EQ(ls.delta.size(), lv.delta.size());
-  ASSERT_EQ(ls.pfx.size(), lv.pfx.size());
+  ASSERT_EQ(ls.pres.size(), lv.pres.size());
   for (std::size_t q = 0; q < ls.delta.size(); ++q) {
     EXPECT_TRUE(same_bits(ls.delta[q], lv.delta[q])) << "pair " << q;
-    EXPECT_TRUE(same_bits(ls.pfx[q], lv.pfx[q]) && same_bits(ls.pfy[q], lv.pfy[q]) && same_bits(ls.pft[q], lv.pft[q]))
+    EXPECT_TRUE(same_bits(ls.pfx(q), lv.pfx(q)) && same_bits(ls.pfy(q), lv.pfy(q)) && same_bits(ls.pft(q), lv.pft(q)))
         << "pair " << q;
   }
 
