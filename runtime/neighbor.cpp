@@ -90,7 +90,11 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
       g.cell_start.assign(2, 0);
       continue;
     }
-    g.c = 0.5 * pair_cut(p, 2.0 * g.rmax);  // half the largest same-class cut: fewer wasted candidates
+    // One cell per largest same-class cut: a query then spans about 3 rows of 3 cells.
+    // Half-cut cells scan fewer candidates (circle clipped per row) but need about 5
+    // rows, and the per-row set-up costs more than the candidates saved: full-cut cells
+    // are 8-19% faster on the paper scenes (BM_NeighborBuild, docs/performance.md).
+    g.c = pair_cut(p, 2.0 * g.rmax);
     g.x0 = bx0[k];
     g.y0 = by0[k];
     const double span = std::max(bx1[k] - bx0[k], by1[k] - by0[k]);
@@ -229,9 +233,9 @@ std::uint32_t morton_key(int cx, int cy) {
 }
 
 std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy& p) {
-  // Cells of half the smallest pair's list cutoff, the cell size of the finest class grid,
-  // so that a grid cell's particles sit close together in memory (positions outside the
-  // box are clamped).
+  // Cells of half the smallest pair's list cutoff, half the cell of the finest class
+  // grid: the Z-order of the finer cells refines the coarser one, so a grid cell's
+  // particles still sit close together in memory (positions outside the box are clamped).
   double rmin = s.n ? s.r[0] : 0.0;
   for (std::size_t i = 1; i < s.n; ++i) rmin = std::min(rmin, s.r[i]);
   const double c = std::max(0.5 * pair_cut(p, 2.0 * rmin), 1e-300);
