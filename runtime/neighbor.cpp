@@ -165,17 +165,15 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
     const int cx1 = std::min(g.nx - 1, static_cast<int>(std::floor((xi + reach - g.x0) * g.inv_c)));
     const int cy0 = std::max(0, static_cast<int>(std::floor((yi - reach - g.y0) * g.inv_c)));
     const int cy1 = std::min(g.ny - 1, static_cast<int>(std::floor((yi + reach - g.y0) * g.inv_c)));
+    if (cx0 > cx1) continue;  // the reach misses this grid's box (rows are checked by the loop)
     for (int cy = cy0; cy <= cy1; ++cy) {
       const double ylo = g.y0 + cy * g.c, yhi = ylo + g.c;
       const double dyc = std::max({0.0, ylo - yi, yi - yhi});
       if (dyc * dyc > reach2) continue;
-      // Cells of a row within reach are those overlapping [xi - hw, xi + hw]; they form one
-      // contiguous range of items. hw is inflated by a rounding margin, so no cell that
-      // can hold a listed partner is ever left out.
-      const double hw = std::sqrt(reach2 - dyc * dyc) * (1.0 + 1e-12) + 1e-18;
-      const int a = std::max(cx0, static_cast<int>(std::floor((xi - hw - g.x0) * g.inv_c)));
-      const int b = std::min(cx1, static_cast<int>(std::floor((xi + hw - g.x0) * g.inv_c)));
-      if (a > b) continue;
+      // The row's cells [cx0, cx1] form one contiguous range of items. With cells of the
+      // full cut that is about 3 cells; clipping each row to the circle (a square root and
+      // two more bounds per row) cost more than the candidates it saved.
+      const int a = cx0, b = cx1;
       const auto k0 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + a)]);
       const auto k1 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + b) + 1]);
       if (out.size() < used + (k1 - k0)) out.resize(std::max(2 * out.size(), used + (k1 - k0) + 1024));
