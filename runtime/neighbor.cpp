@@ -34,6 +34,7 @@ struct ClassGrid {
   // a monotone function of x, so a search range [lo, hi] maps to exactly the cells that
   // can hold an item in it; a division per bound was most of the candidate scan's cost.
   double inv_c = 1;
+  bool clip = false;  // clip each searched row to the reach circle (see make_search)
   int nx = 1, ny = 1;
   std::vector<std::int32_t> cell_start;  // nx*ny + 1
   std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot in a cell
@@ -90,11 +91,13 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
       g.cell_start.assign(2, 0);
       continue;
     }
-    // One cell per largest same-class cut: a query then spans about 3 rows of 3 cells.
-    // Half-cut cells scan fewer candidates (circle clipped per row) but need about 5
-    // rows, and the per-row set-up costs more than the candidates saved: full-cut cells
-    // are 8-19% faster on the paper scenes (BM_NeighborBuild, docs/performance.md).
-    g.c = pair_cut(p, 2.0 * g.rmax);
+    // Contacts only: one cell per largest same-class cut, so that a query spans about 3
+    // rows of 3 cells and scans whole rows; the per-row set-up of finer cells cost more
+    // than the candidates they save. With the attraction the reach is 3x longer and a
+    // whole 3 x 3 block would scan about 3x the reach circle's area, so cells are half the
+    // cut and each row is clipped to the circle (docs/performance.md).
+    g.clip = p.attraction;
+    g.c = (g.clip ? 0.5 : 1.0) * pair_cut(p, 2.0 * g.rmax);
     g.x0 = bx0[k];
     g.y0 = by0[k];
     const double span = std::max(bx1[k] - bx0[k], by1[k] - by0[k]);
@@ -170,10 +173,17 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
       const double ylo = g.y0 + cy * g.c, yhi = ylo + g.c;
       const double dyc = std::max({0.0, ylo - yi, yi - yhi});
       if (dyc * dyc > reach2) continue;
-      // The row's cells [cx0, cx1] form one contiguous range of items. With cells of the
-      // full cut that is about 3 cells; clipping each row to the circle (a square root and
-      // two more bounds per row) cost more than the candidates it saved.
-      const int a = cx0, b = cx1;
+      // The row's cells [a, b] form one contiguous range of items: the whole [cx0, cx1]
+      // for full-cut cells (about 3 cells), else the cells overlapping [xi - hw, xi + hw].
+      // hw is inflated by a rounding margin, so no cell that can hold a listed partner is
+      // ever left out.
+      int a = cx0, b = cx1;
+      if (g.clip) {
+        const double hw = std::sqrt(reach2 - dyc * dyc) * (1.0 + 1e-12) + 1e-18;
+        a = std::max(cx0, static_cast<int>(std::floor((xi - hw - g.x0) * g.inv_c)));
+        b = std::min(cx1, static_cast<int>(std::floor((xi + hw - g.x0) * g.inv_c)));
+        if (a > b) continue;
+      }
       const auto k0 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + a)]);
       const auto k1 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + b) + 1]);
       if (out.size() < used + (k1 - k0)) out.resize(std::max(2 * out.size(), used + (k1 - k0) + 1024));
