@@ -25,8 +25,10 @@
 // Search structure for size ratios up to 1:7 and beyond: particles are split into size
 // classes whose radii differ by at most 2x, each class with its own cell grid sized for
 // its largest same-class pair. Particle i searches class B's grid only within its own
-// reach f (R_i + R_max(B)) + skin, skipping cells whose nearest point is beyond it, so a
-// small particle does not scan the area a large pair needs.
+// reach f (R_i + R_max(B)) + skin, over the rows of cells within it, so a small particle
+// does not scan the area a large pair needs. Contacts-only grids use cells of the full
+// same-class cut and scan whole rows; attraction grids use half-cut cells and clip each
+// row to the reach circle (runtime/neighbor.cpp, make_search).
 #pragma once
 
 #include <cstdint>
