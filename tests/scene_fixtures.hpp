@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "runtime/driver.hpp"
 #include "runtime/engine.hpp"
 #include "runtime/scene.hpp"
 
@@ -43,6 +44,40 @@ inline void set_particles(SceneConfig& sc, const std::vector<ParticleInit>& p) {
   }
   sc.radius_min = rmin;
   sc.radius_max = rmax;
+}
+
+// Two R = 2 um disks of paper-mono-soft colliding head-on at 0.02 m/s with dt = 30 us
+// (Omega dt = 3.35 > 2: the leapfrog is unstable), frames every 20 steps and observables
+// every step: a run that the guard must stop (test_pathological, test_guard_state).
+inline SceneConfig unstable_head_on_pair() {
+  SceneConfig sc =
+      load_scene(std::string(DEMPACK_SOURCE_DIR) + "/scenes/paper-mono-soft.toml", {"particles.count=2"});
+  ParticleInit a;
+  a.x = 100e-6;
+  a.y = 100e-6;
+  a.r = 2e-6;
+  a.vx = 0.01;
+  ParticleInit b = a;
+  b.x = 104.01e-6;
+  b.vx = -0.01;
+  sc.explicit_particles = {a, b};
+  sc.count = 2;
+  sc.dt = 30e-6;
+  sc.stop = StopRule::Duration;
+  sc.duration = 2000 * sc.dt;
+  sc.trajectory_interval = 20 * sc.dt;
+  sc.observables_interval = sc.dt;
+  return sc;
+}
+
+// In-process run options for such a scene: quiet, past the stability check, one thread.
+inline RunOptions forced_run(const std::string& out_dir) {
+  RunOptions o;
+  o.out_dir = out_dir;
+  o.quiet = true;
+  o.force = true;
+  o.engine = {1, false};
+  return o;
 }
 
 inline EngineOptions one_thread() {

@@ -24,6 +24,7 @@
 #include "runtime/engine.hpp"
 #include "runtime/h5md.hpp"
 #include "runtime/scene.hpp"
+#include "tests/scene_fixtures.hpp"
 #include "tests/test_io.hpp"
 
 namespace dempack {
@@ -142,27 +143,8 @@ TEST_F(GuardState, GuardStopSavesALoadableLastGoodState) {
 TEST_F(GuardState, UnstableTimeStepStopSavesAFiniteState) {
   // Forced past the check: two disks colliding with dt = 30 us (Omega dt = 3.35 > 2,
   // leapfrog unstable), as in test_pathological. In-process through run_scene.
-  SceneConfig sc = load_scene(kScenes + "paper-mono-soft.toml", {"particles.count=2"});
-  ParticleInit a;
-  a.x = 100e-6;
-  a.y = 100e-6;
-  a.r = 2e-6;
-  a.vx = 0.01;
-  ParticleInit b = a;
-  b.x = 104.01e-6;
-  b.vx = -0.01;
-  sc.explicit_particles = {a, b};
-  sc.count = 2;
-  sc.dt = 30e-6;
-  sc.stop = StopRule::Duration;
-  sc.duration = 2000 * sc.dt;
-  sc.trajectory_interval = 20 * sc.dt;
-  sc.observables_interval = sc.dt;
-  RunOptions o;
-  o.out_dir = out_.string();
-  o.quiet = true;
-  o.force = true;
-  o.engine = {1, false};
+  const SceneConfig sc = test::unstable_head_on_pair();
+  const RunOptions o = test::forced_run(out_.string());
   const RunOutcome r = run_scene(sc, o);
   ASSERT_EQ(r.exit_code, kExitSimulationError);
   ASSERT_TRUE(fs::exists(out_ / "failure.json"));

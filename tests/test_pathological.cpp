@@ -23,6 +23,7 @@
 #include "runtime/engine.hpp"
 #include "runtime/h5md.hpp"
 #include "runtime/scene.hpp"
+#include "tests/scene_fixtures.hpp"
 #include "tests/test_io.hpp"
 
 namespace dempack {
@@ -245,27 +246,8 @@ TEST(Pathological, RunSceneOnInvalidStateFailsWithoutSummary) {
 // escape through the walls to astronomical distances while the run goes on.)
 TEST(Pathological, UnstableRunStopsBeforeWritingNonFiniteOutput) {
   Scratch tmp("blowup");
-  SceneConfig sc = load_scene(kScenes + "paper-mono-soft.toml", {"particles.count=2"});
-  ParticleInit a;
-  a.x = 100 * kUm;
-  a.y = 100 * kUm;
-  a.r = 2 * kUm;
-  a.vx = 0.01;
-  ParticleInit b = a;
-  b.x = 104.01 * kUm;
-  b.vx = -0.01;
-  sc.explicit_particles = {a, b};
-  sc.count = 2;
-  sc.dt = 30e-6;
-  sc.stop = StopRule::Duration;
-  sc.duration = 2000 * sc.dt;
-  sc.trajectory_interval = 20 * sc.dt;
-  sc.observables_interval = sc.dt;
-  RunOptions o;
-  o.out_dir = (tmp / "out").string();
-  o.quiet = true;
-  o.force = true;
-  o.engine = {1, false};
+  const SceneConfig sc = test::unstable_head_on_pair();
+  const RunOptions o = test::forced_run((tmp / "out").string());
   const RunOutcome r = run_scene(sc, o);
   EXPECT_EQ(r.exit_code, kExitSimulationError);
   EXPECT_FALSE(fs::exists(tmp / "out" / "summary.json"));
