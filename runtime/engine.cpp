@@ -333,7 +333,9 @@ void Simulation::step() {
 }
 
 void Simulation::run_steps(std::int64_t count) {
-  for (std::int64_t k = 0; k < count; ++k) step();
+  arena_->execute([&] {
+    for (std::int64_t k = 0; k < count; ++k) step();
+  });
 }
 
 void Simulation::fail_non_finite() {

@@ -2,11 +2,14 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
+#include <stdexcept>
 #include <numeric>
 #include <utility>
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_invoke.h>
 
 #include "kernels/simd.hpp"
 
@@ -259,8 +262,27 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
     const std::uint64_t key = morton_key(cell(s.x[i], nx), cell(s.y[i], ny));
     keyed[i] = {(key << 32) | static_cast<std::uint64_t>(s.id[i]), static_cast<std::int32_t>(i)};
   }
-  // Keys are unique (id in the low half), so the order is total and the sort deterministic.
-  std::sort(keyed.begin(), keyed.end());
+  // Keys are unique (id in the low half), so the order is total and any correct sort
+  // gives the same permutation. Between two re-sorts the particles move by less than the
+  // skin, so the storage (the last sort's order) is nearly sorted by the new keys: an
+  // insertion sort finishes in about n steps (a settled bed: no key changes at all). It
+  // gives up after a budget of moves proportional to n, and std::sort takes over.
+  {
+    std::size_t moves = 0;
+    const std::size_t budget = 16 * s.n + 1024;
+    std::size_t k = 1;
+    for (; k < keyed.size() && moves <= budget; ++k) {
+      const auto v = keyed[k];
+      std::size_t h = k;
+      while (h > 0 && keyed[h - 1].first > v.first) {
+        keyed[h] = keyed[h - 1];
+        --h;
+      }
+      moves += k - h;
+      keyed[h] = v;
+    }
+    if (k < keyed.size()) std::sort(keyed.begin(), keyed.end());
+  }
   std::vector<std::int32_t> order(s.n);
   for (std::size_t k = 0; k < s.n; ++k) order[k] = keyed[k].second;
   return order;
@@ -285,105 +307,157 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     old_id.assign(s.id.begin(), s.id.end());
     old_slot_of_id.assign(s.slot_of_id.begin(), s.slot_of_id.end());
   }
-  if (resort) s.permute(morton_order(s, p));
+  if (resort) {
+    // A settled bed often keeps its order: then there is nothing to move.
+    const auto order = morton_order(s, p);
+    bool same = true;
+    for (std::size_t k = 0; k < n && same; ++k) same = order[k] == static_cast<std::int32_t>(k);
+    if (!same) s.permute(order);
+  }
 
   const Search se = make_search(s, p);
   const std::size_t nblocks = (n + kBlock - 1) / kBlock;
   using BlockOut = NeighborScratch::Block;
   auto& blocks = scratch.blocks;
   blocks.resize(nblocks);
+  list.count.resize(n);
+  // Candidates per particle, sorted by partner id, and per block the totals that place
+  // the block in the lists.
   tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
     BlockOut& out = blocks[b];
     const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
-    out.counts.resize(i1 - i0);
+    out.offs.resize(i1 - i0);
+    out.owns.resize(i1 - i0);
     std::size_t used = 0;  // out.items is a grow-only buffer: entries [0, used) are this block's
+    std::int64_t entries = 0, pairs = 0;
     for (std::size_t i = i0; i < i1; ++i) {
       const std::size_t first = used;
       collect_partners(se, s, p, i, out.items, used);
-      sort_by_id(out.items.data() + first, out.items.data() + used);
-      out.counts[i - i0] = static_cast<std::int32_t>(used - first);
+      auto* it = out.items.data() + first;
+      const auto c = static_cast<std::int32_t>(used - first);
+      sort_by_id(it, it + c);
+      const std::int64_t me = s.id[i];
+      std::int32_t owned_from = 0;  // partners with a smaller id (a short run: counted, no branches)
+      for (std::int32_t e = 0; e < c; ++e) owned_from += it[e].first < me;
+      out.offs[i - i0] = static_cast<std::int32_t>(first);
+      out.owns[i - i0] = owned_from;
+      list.count[i] = c;
+      entries += padded(c);
+      pairs += c - owned_from;
     }
+    out.entries = entries;
+    out.pairs = pairs;
   });
 
-  // Offsets: full list (padded per particle) and owned pairs (partner id > own id).
-  list.count.resize(n);
-  list.start.assign(n + 1, 0);
-  list.pair_start.assign(n + 1, 0);
-  auto& own = scratch.own;  // index within the particle's segment of its first owned entry
-  own.resize(n);
+  // Offsets: full list (padded per particle) and owned pairs (partner id > own id). The
+  // blocks' bases are a prefix sum over the few blocks; within a block, in parallel.
+  auto& ebase = scratch.ebase;
+  auto& pbase = scratch.pbase;
+  ebase.resize(nblocks + 1);
+  pbase.resize(nblocks + 1);
+  ebase[0] = pbase[0] = 0;
   for (std::size_t b = 0; b < nblocks; ++b) {
-    std::size_t r = 0;
-    for (std::size_t k = 0; k < blocks[b].counts.size(); ++k) {
-      const std::size_t i = b * kBlock + k;
-      const std::int32_t c = blocks[b].counts[k];
-      const auto* it = blocks[b].items.data() + r;
-      const std::int64_t me = s.id[i];
-      const auto first_owned = std::partition_point(it, it + c, [&](const auto& e) { return e.first < me; }) - it;
-      own[i] = static_cast<std::int32_t>(first_owned);
-      list.count[i] = c;
-      list.start[i + 1] = list.start[i] + padded(c);
-      list.pair_start[i + 1] = list.pair_start[i] + (c - static_cast<std::int32_t>(first_owned));
-      r += static_cast<std::size_t>(c);
-    }
+    ebase[b + 1] = ebase[b] + blocks[b].entries;
+    pbase[b + 1] = pbase[b] + blocks[b].pairs;
   }
+  if (ebase[nblocks] > std::numeric_limits<std::int32_t>::max() || pbase[nblocks] > std::numeric_limits<std::int32_t>::max() / 2)
+    throw std::length_error("neighbour list: more than 2^30 pairs");
+  list.start.resize(n + 1);
+  list.pair_start.resize(n + 1);
+  list.start[0] = list.pair_start[0] = 0;
+  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+    const BlockOut& in = blocks[b];
+    auto e = static_cast<std::int32_t>(ebase[b]), q = static_cast<std::int32_t>(pbase[b]);
+    const std::size_t i0 = b * kBlock;
+    for (std::size_t k = 0; k < in.owns.size(); ++k) {
+      const std::size_t i = i0 + k;
+      e += padded(list.count[i]);
+      q += list.count[i] - in.owns[k];
+      list.start[i + 1] = e;
+      list.pair_start[i + 1] = q;
+    }
+  });
   const auto total = static_cast<std::size_t>(list.start[n]);
   const auto npairs = static_cast<std::size_t>(list.pair_start[n]);
   const std::size_t npad = (npairs + simd::W - 1) / simd::W * simd::W;
-  list.j.assign(total, static_cast<std::int32_t>(n));
-  list.inc.resize(total);  // every real entry is written below; padding entries are never read
-  list.pi.assign(npad, static_cast<std::int32_t>(n));
-  list.pj.assign(npad, 0);
-  list.delta.assign(npad, 0.0);
+  // Every element of these is written below (or, for inc and pres, never read unwritten),
+  // so they are resized, not filled.
+  list.j.resize(total);
+  list.inc.resize(total);  // padding entries are never read
+  list.pi.resize(npad);
+  list.pj.resize(npad);
+  list.delta.resize(npad);
   list.pres.resize(3 * npad);  // results: written by every evaluation before they are read
-
-  // Full list and owned pairs, with history from the old pair list.
-  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
-    const BlockOut& in = blocks[b];
-    std::size_t r = 0;
-    for (std::size_t k = 0; k < in.counts.size(); ++k) {
-      const std::size_t i = b * kBlock + k;
-      const auto base = static_cast<std::size_t>(list.start[i]);
-      const auto cnt = static_cast<std::size_t>(in.counts[k]);
-      for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = in.items[r + e].second;
-      const auto o = static_cast<std::size_t>(own[i]);
-      const auto pb = static_cast<std::size_t>(list.pair_start[i]);
-      std::size_t h = 0, he = 0, ob = 0;
-      if (carry) {
-        const auto os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(s.id[i])]);
-        ob = static_cast<std::size_t>(old.pair_start[os]);
-        he = static_cast<std::size_t>(old.pair_start[os + 1]) - ob;
-      }
-      for (std::size_t e = o; e < cnt; ++e) {
-        const std::size_t q = pb + (e - o);
-        const std::int64_t partner = in.items[r + e].first;
-        list.pi[q] = static_cast<std::int32_t>(i);
-        list.pj[q] = in.items[r + e].second;
-        list.inc[base + e] = static_cast<std::int32_t>(2 * q);
-        while (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] < partner) ++h;
-        if (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] == partner) list.delta[q] = old.delta[ob + h];
-      }
-      r += cnt;
-    }
-  });
-  // Entries whose pair is owned by the partner. Visiting owners in ascending id hands
-  // every particle its partner-owned pairs in ascending owner id, which is exactly the
-  // order of its full-list entries before `own`: a running position per particle
-  // suffices, no search.
-  {
-    auto& pos = scratch.pos;
-    pos.assign(n, 0);
-    for (std::size_t k = 0; k < n; ++k) {
-      const auto a = static_cast<std::size_t>(s.slot_of_id[k]);
-      for (auto q = static_cast<std::size_t>(list.pair_start[a]); q < static_cast<std::size_t>(list.pair_start[a + 1]); ++q) {
-        const auto b = static_cast<std::size_t>(list.pj[q]);
-        list.inc[static_cast<std::size_t>(list.start[b]) + static_cast<std::size_t>(pos[b]++)] = static_cast<std::int32_t>(2 * q + 1);
-      }
-    }
+  for (std::size_t q = npairs; q < npad; ++q) {  // padding lanes: the ghost, no history
+    list.pi[q] = static_cast<std::int32_t>(n);
+    list.pj[q] = 0;
+    list.delta[q] = 0.0;
   }
+
+  // Full list and owned pairs, with history from the old pair list: each particle writes
+  // only its own entries, pairs and reference position. Alongside it, one task fills the
+  // entries whose pair the partner owns (partner id < own id). Visiting owners in
+  // ascending id hands every particle its partner-owned pairs in ascending owner id,
+  // which is exactly the order of its first entries: a running position per particle
+  // suffices, no search. That visit is serial, but it reads only the candidates and the
+  // offsets, so it runs while the other threads fill the list (a parallel version, which
+  // searched the partner's pairs for each entry, cost 2.7x as much).
+  auto& pos = scratch.pos;
+  pos.assign(n, 0);
+  tbb::parallel_invoke(
+      [&] {
+        for (std::size_t k = 0; k < n; ++k) {
+          const auto a = static_cast<std::size_t>(s.slot_of_id[k]);
+          const BlockOut& ab = blocks[a / kBlock];
+          const std::size_t ak = a % kBlock;
+          const auto* it = ab.items.data() + ab.offs[ak];
+          const auto q0 = static_cast<std::size_t>(list.pair_start[a]);
+          const auto o = static_cast<std::size_t>(ab.owns[ak]), c = static_cast<std::size_t>(list.count[a]);
+          for (std::size_t e = o; e < c; ++e) {
+            const auto bs = static_cast<std::size_t>(it[e].second);
+            list.inc[static_cast<std::size_t>(list.start[bs]) + static_cast<std::size_t>(pos[bs]++)] =
+                static_cast<std::int32_t>(2 * (q0 + e - o) + 1);
+          }
+        }
+      },
+      [&] {
+        tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+          const BlockOut& in = blocks[b];
+          const std::size_t i0 = b * kBlock;
+          for (std::size_t k = 0; k < in.owns.size(); ++k) {
+            const std::size_t i = i0 + k;
+            const auto* it = in.items.data() + in.offs[k];
+            const auto base = static_cast<std::size_t>(list.start[i]);
+            const auto cnt = static_cast<std::size_t>(list.count[i]);
+            const auto o = static_cast<std::size_t>(in.owns[k]);
+            const std::int64_t me = s.id[i];
+            for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = it[e].second;
+            for (auto e = base + cnt; e < static_cast<std::size_t>(list.start[i + 1]); ++e) list.j[e] = static_cast<std::int32_t>(n);
+            const auto pb = static_cast<std::size_t>(list.pair_start[i]);
+            std::size_t h = 0, he = 0, ob = 0;
+            if (carry) {
+              const auto os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(me)]);
+              ob = static_cast<std::size_t>(old.pair_start[os]);
+              he = static_cast<std::size_t>(old.pair_start[os + 1]) - ob;
+            }
+            for (std::size_t e = o; e < cnt; ++e) {
+              const std::size_t q = pb + (e - o);
+              const std::int64_t partner = it[e].first;
+              list.pi[q] = static_cast<std::int32_t>(i);
+              list.pj[q] = it[e].second;
+              list.inc[base + e] = static_cast<std::int32_t>(2 * q);
+              double d = 0.0;
+              while (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] < partner) ++h;
+              if (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] == partner) d = old.delta[ob + h];
+              list.delta[q] = d;
+            }
+            s.x_ref[i] = s.x[i];
+            s.y_ref[i] = s.y[i];
+          }
+        });
+      });
   // A pair with history that dropped out of the list had separated (its delta would be
   // reset at the next evaluation anyway), so nothing is lost.
-  std::copy(s.x.begin(), s.x.end(), s.x_ref.begin());
-  std::copy(s.y.begin(), s.y.end(), s.y_ref.begin());
   ++list.builds;
 }
 

@@ -88,11 +88,13 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
 struct NeighborScratch {
   NeighborList previous;
   struct Block {
-    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see counts)
-    std::vector<std::int32_t> counts;
+    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see offs and NeighborList::count)
+    std::vector<std::int32_t> offs;  // per particle: its first item
+    std::vector<std::int32_t> owns;  // per particle: index of its first owned item (partner id > own id)
+    std::int64_t entries = 0, pairs = 0;  // padded full-list entries and owned pairs of the block
   };
   std::vector<Block> blocks;
-  std::vector<std::int32_t> own;
+  std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
   std::vector<std::int32_t> pos;
   std::vector<std::int64_t> old_id;
   std::vector<std::int32_t> old_slot_of_id;

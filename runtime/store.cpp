@@ -1,5 +1,7 @@
 #include "runtime/store.hpp"
 
+#include <tbb/parallel_for.h>
+
 namespace dempack {
 
 namespace {
@@ -40,10 +42,16 @@ void ParticleStore::set_ghost() {
 }
 
 void ParticleStore::permute(const std::vector<std::int32_t>& order) {
-  for (auto* v : {&x, &y, &vx, &vy, &theta, &omega, &fx, &fy, &tq, &r, &m, &inv_m, &inv_I, &x_ref, &y_ref})
-    apply(*v, order, n);
-  for (auto& w : wall_delta) apply(w, order, n);
-  apply(id, order, n);
+  // The arrays are independent: one task each (a copy, the same for any thread count).
+  avec<double>* doubles[] = {&x,  &y,  &vx,    &vy,    &theta, &omega, &fx,           &fy,           &tq,           &r,
+                             &m,  &inv_m, &inv_I, &x_ref, &y_ref, &wall_delta[0], &wall_delta[1], &wall_delta[2], &wall_delta[3]};
+  constexpr std::size_t nd = sizeof(doubles) / sizeof(doubles[0]);
+  tbb::parallel_for(std::size_t(0), nd + 1, [&](std::size_t a) {
+    if (a < nd)
+      apply(*doubles[a], order, n);
+    else
+      apply(id, order, n);
+  });
   for (std::size_t k = 0; k < n; ++k) slot_of_id[static_cast<std::size_t>(id[k])] = static_cast<std::int32_t>(k);
 }
 
