@@ -24,10 +24,6 @@ inline double pair_cut(const ListPolicy& p, double rsum) {
   return (p.attraction ? p.cutoff_factor * rsum : rsum) + p.skin;
 }
 
-inline std::int32_t padded(std::int32_t c) {
-  const auto w = static_cast<std::int32_t>(simd::W);
-  return (c + w - 1) / w * w;
-}
 
 // One size class: its particles binned in a grid covering their bounding box.
 struct ClassGrid {
@@ -42,7 +38,7 @@ struct ClassGrid {
   std::vector<std::int32_t> cell_start;  // nx*ny + 1
   std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot in a cell
   std::vector<double> ix, iy, ir;        // positions and radii of `items`, contiguous per cell
-  std::vector<std::int64_t> iid;         // ids of `items`
+  std::vector<std::int32_t> iid;         // ids of `items` (below 2^31: see rebuild_neighbors)
 };
 
 struct Search {
@@ -145,7 +141,7 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
       g.ix[k] = s.x[j];
       g.iy[k] = s.y[j];
       g.ir[k] = s.r[j];
-      g.iid[k] = s.id[j];
+      g.iid[k] = static_cast<std::int32_t>(s.id[j]);
     }
   }
   return se;
@@ -159,9 +155,9 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
 // written in place and the buffer is never shrunk, so no append zero-fills memory that the
 // next row overwrites (that fill was a tenth of the scan).
 inline void collect_partners(const Search& se, const ParticleStore& s, const ListPolicy& p, std::size_t i,
-                             std::vector<std::pair<std::int64_t, std::int32_t>>& out, std::size_t& used) {
+                             std::vector<std::pair<std::int32_t, std::int32_t>>& out, std::size_t& used) {
   const double xi = s.x[i], yi = s.y[i], ri = s.r[i];
-  const std::int64_t me = s.id[i];
+  const auto me = static_cast<std::int32_t>(s.id[i]);
   const double f = p.attraction ? p.cutoff_factor : 1.0;
   for (const ClassGrid& g : se.grids) {
     if (g.items.empty()) continue;
@@ -211,7 +207,7 @@ inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, s
 
 // Sorts a short run of (partner id, slot) pairs: insertion sort for the common short
 // lists, std::sort beyond.
-inline void sort_by_id(std::pair<std::int64_t, std::int32_t>* b, std::pair<std::int64_t, std::int32_t>* e) {
+inline void sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e) {
   if (e - b > 48) {
     std::sort(b, e);
     return;
@@ -296,16 +292,28 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
 void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p, bool resort,
                        NeighborScratch& scratch) {
   const std::size_t n = s.n;
-  // The old pair list and the old slot <-> id maps carry the history across the permutation.
-  NeighborList& old = scratch.previous;
-  std::swap(old, list);
-  list.builds = old.builds;
-  const bool carry = old.pair_start.size() == n + 1 && !old.delta.empty();
+  if (n > static_cast<std::size_t>(std::numeric_limits<std::int32_t>::max() - 1))
+    throw std::length_error("neighbour list: more than 2^31 - 2 particles");
+  // The tangential history is all that the new list takes from the old one: the old
+  // pair arrays (owner ranges, partners, elongations) and the old slot <-> id maps carry
+  // it across the permutation. Everything else of the list is overwritten in place, so a
+  // rebuild never holds two whole lists.
+  const bool carry = list.pair_start.size() == n + 1 && list.pairs() > 0;
+  auto& old_pair_start = scratch.old_pair_start;
+  auto& old_pj = scratch.old_pj;
+  auto& old_delta = scratch.old_delta;
+  std::swap(old_pair_start, list.pair_start);
+  std::swap(old_pj, list.pj);
+  std::swap(old_delta, list.delta);
   auto& old_id = scratch.old_id;
   auto& old_slot_of_id = scratch.old_slot_of_id;
   if (carry) {
-    old_id.assign(s.id.begin(), s.id.end());
-    old_slot_of_id.assign(s.slot_of_id.begin(), s.slot_of_id.end());
+    old_id.resize(n);
+    old_slot_of_id.resize(n);
+    for (std::size_t k = 0; k < n; ++k) {
+      old_id[k] = static_cast<std::int32_t>(s.id[k]);
+      old_slot_of_id[k] = s.slot_of_id[k];
+    }
   }
   if (resort) {
     // A settled bed often keeps its order: then there is nothing to move.
@@ -336,20 +344,20 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
       sort_by_id(it, it + c);
-      const std::int64_t me = s.id[i];
+      const auto me = static_cast<std::int32_t>(s.id[i]);
       std::int32_t owned_from = 0;  // partners with a smaller id (a short run: counted, no branches)
       for (std::int32_t e = 0; e < c; ++e) owned_from += it[e].first < me;
       out.offs[i - i0] = static_cast<std::int32_t>(first);
       out.owns[i - i0] = owned_from;
       list.count[i] = c;
-      entries += padded(c);
+      entries += c;
       pairs += c - owned_from;
     }
     out.entries = entries;
     out.pairs = pairs;
   });
 
-  // Offsets: full list (padded per particle) and owned pairs (partner id > own id). The
+  // Offsets: full list and owned pairs (partner id > own id). The
   // blocks' bases are a prefix sum over the few blocks; within a block, in parallel.
   auto& ebase = scratch.ebase;
   auto& pbase = scratch.pbase;
@@ -371,7 +379,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     const std::size_t i0 = b * kBlock;
     for (std::size_t k = 0; k < in.owns.size(); ++k) {
       const std::size_t i = i0 + k;
-      e += padded(list.count[i]);
+      e += list.count[i];
       q += list.count[i] - in.owns[k];
       list.start[i + 1] = e;
       list.pair_start[i + 1] = q;
@@ -394,7 +402,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     list.delta[q] = 0.0;
   }
 
-  // Full list and owned pairs, with history from the old pair list: each particle writes
+  // Full list and owned pairs, with the carried history: each particle writes
   // only its own entries, pairs and reference position. Alongside it, one task fills the
   // entries whose pair the partner owns (partner id < own id). Visiting owners in
   // ascending id hands every particle its partner-owned pairs in ascending owner id,
@@ -430,25 +438,24 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             const auto base = static_cast<std::size_t>(list.start[i]);
             const auto cnt = static_cast<std::size_t>(list.count[i]);
             const auto o = static_cast<std::size_t>(in.owns[k]);
-            const std::int64_t me = s.id[i];
+            const auto me = static_cast<std::int32_t>(s.id[i]);
             for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = it[e].second;
-            for (auto e = base + cnt; e < static_cast<std::size_t>(list.start[i + 1]); ++e) list.j[e] = static_cast<std::int32_t>(n);
             const auto pb = static_cast<std::size_t>(list.pair_start[i]);
             std::size_t h = 0, he = 0, ob = 0;
             if (carry) {
               const auto os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(me)]);
-              ob = static_cast<std::size_t>(old.pair_start[os]);
-              he = static_cast<std::size_t>(old.pair_start[os + 1]) - ob;
+              ob = static_cast<std::size_t>(old_pair_start[os]);
+              he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
             }
             for (std::size_t e = o; e < cnt; ++e) {
               const std::size_t q = pb + (e - o);
-              const std::int64_t partner = it[e].first;
+              const std::int32_t partner = it[e].first;
               list.pi[q] = static_cast<std::int32_t>(i);
               list.pj[q] = it[e].second;
               list.inc[base + e] = static_cast<std::int32_t>(2 * q);
               double d = 0.0;
-              while (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] < partner) ++h;
-              if (h < he && old_id[static_cast<std::size_t>(old.pj[ob + h])] == partner) d = old.delta[ob + h];
+              while (h < he && old_id[static_cast<std::size_t>(old_pj[ob + h])] < partner) ++h;
+              if (h < he && old_id[static_cast<std::size_t>(old_pj[ob + h])] == partner) d = old_delta[ob + h];
               list.delta[q] = d;
             }
             s.x_ref[i] = s.x[i];

@@ -2,7 +2,7 @@
 //
 // Two views of the same neighbour set:
 // - the *full* list: every particle holds all its partners, sorted by the partner's id
-//   (not its storage slot) and padded to the SIMD width with the ghost slot;
+//   (not its storage slot), with no padding (no kernel runs SIMD over it);
 // - the *pair* list: every pair once, owned by its smaller id, grouped by owner slot
 //   and ascending partner id, padded at the end to the SIMD width.
 // The pair kernel evaluates each pair once (exact Newton's third law, half the work of a
@@ -19,7 +19,7 @@
 // classic form of the rule: until some particle has moved more than skin/2, because no pair
 // can then have approached by more than the skin.
 //
-// Tangential history lives per list slot (`delta`) and is carried across rebuilds and
+// Tangential history lives per pair (`delta`) and is carried across rebuilds and
 // re-sorts by the pair of ids, never by slot.
 //
 // Search structure for size ratios up to 1:7 and beyond: particles are split into size
@@ -49,9 +49,9 @@ struct ListPolicy {
 
 struct NeighborList {
   // Full list.
-  std::vector<std::int32_t> start;  // n + 1 offsets into j/inc, multiples of the SIMD width
+  std::vector<std::int32_t> start;  // n + 1 offsets into j/inc
   std::vector<std::int32_t> count;  // real (unpadded) entries per particle
-  avec<std::int32_t> j;             // partner slots (ghost slot n in padding lanes)
+  avec<std::int32_t> j;             // partner slots
   avec<std::int32_t> inc;           // pair of each entry: 2 * pair + (1 if this particle is its second)
   // Pair list.
   std::vector<std::int32_t> pair_start;  // n + 1: pairs owned by each slot (unpadded)
@@ -83,21 +83,23 @@ std::uint32_t morton_key(int cx, int cy);
 // Storage order sorted by (Morton key of the particle's cell, id): order[k] = old slot.
 std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy& p);
 
-// Buffers reused across rebuilds (the previous list, per-block candidates), so that a
+// Buffers reused across rebuilds (the carried history, per-block candidates), so that a
 // rebuild allocates nothing once sizes have settled.
 struct NeighborScratch {
-  NeighborList previous;
+  // The previous list's pair arrays (swapped out at each rebuild) and slot <-> id maps.
+  std::vector<std::int32_t> old_pair_start;
+  avec<std::int32_t> old_pj;
+  avec<double> old_delta;
+  std::vector<std::int32_t> old_id, old_slot_of_id;
   struct Block {
-    std::vector<std::pair<std::int64_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see offs and NeighborList::count)
+    std::vector<std::pair<std::int32_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see offs and NeighborList::count)
     std::vector<std::int32_t> offs;  // per particle: its first item
     std::vector<std::int32_t> owns;  // per particle: index of its first owned item (partner id > own id)
-    std::int64_t entries = 0, pairs = 0;  // padded full-list entries and owned pairs of the block
+    std::int64_t entries = 0, pairs = 0;  // full-list entries and owned pairs of the block
   };
   std::vector<Block> blocks;
   std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
   std::vector<std::int32_t> pos;
-  std::vector<std::int64_t> old_id;
-  std::vector<std::int32_t> old_slot_of_id;
 };
 
 // Rebuilds `list` for the current positions (history carried over by id pairs) and

@@ -140,12 +140,8 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
   ASSERT_EQ(2 * l.pairs(), real_entries) << what;
   std::size_t missed = 0, extra = 0, reported = 0;
   for (std::size_t i = 0; i < s.n; ++i) {
-    // Segments start on a SIMD-width boundary and are padded with the ghost slot n.
-    ASSERT_EQ(static_cast<std::size_t>(l.start[i]) % simd::W, 0u) << what << ", slot " << i;
-    ASSERT_GE(l.start[i + 1] - l.start[i], l.count[i]) << what;
-    ASSERT_LT(l.start[i + 1] - l.start[i], l.count[i] + static_cast<std::int32_t>(simd::W)) << what;
-    for (auto k = l.start[i] + l.count[i]; k < l.start[i + 1]; ++k)
-      ASSERT_EQ(l.j[static_cast<std::size_t>(k)], static_cast<std::int32_t>(s.n)) << what << ": padding lane, slot " << i;
+    // Segments are back to back, unpadded.
+    ASSERT_EQ(l.start[i + 1] - l.start[i], l.count[i]) << what << ", slot " << i;
     const auto got = listed_partners(l, i);
     for (std::size_t k = 1; k < got.size(); ++k)
       ASSERT_LT(s.id[static_cast<std::size_t>(got[k - 1])], s.id[static_cast<std::size_t>(got[k])])
