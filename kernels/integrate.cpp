@@ -30,13 +30,17 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   bool bad = false;
   for (std::size_t i = begin; i < end; ++i) {
     const double r = s.r[i];
+    double fx, fy, tq;
     if (p.pairs) {
       const PairSum ps = sum_pairs_of(*p.pairs, i);
-      s.fx[i] = ps.fx;
-      s.fy[i] = ps.fy;
-      s.tq[i] = E::rotation ? r * ps.ft : 0.0;
+      fx = ps.fx;
+      fy = ps.fy;
+      tq = E::rotation ? r * ps.ft : 0.0;
+    } else {
+      fx = s.fx[i];
+      fy = s.fy[i];
+      tq = s.tq[i];
     }
-    double fx = s.fx[i], fy = s.fy[i], tq = s.tq[i];
     const double rw = E::rotation ? r * s.omega[i] : 0.0;
     // Most particles touch no wall: one test replaces the loop, which would only reset
     // their wall histories.

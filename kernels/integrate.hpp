@@ -21,7 +21,8 @@ namespace dempack::kernels {
 
 struct StepParams {
   LawParams law;
-  // Pair results to sum first (kernels/pair_kernel.hpp); null: use s.fx, s.fy, s.tq as they are.
+  // Pair results to sum (kernels/pair_kernel.hpp); null: use s.fx, s.fy, s.tq, which
+  // kernels::evaluate_pair_forces must then have filled.
   const NeighborList* pairs = nullptr;
   double width = 0, height = 0;
   bool walls[4] = {true, true, true, true};  // left, right, bottom, top

@@ -71,6 +71,7 @@ void evaluate_pair_forces(ParticleStore& s, NeighborList& list, const LawParams&
   if (scalar) pair_forces_scalar(s, list, p, key, 0, list.pi.size());
   else select_pair_kernel(key)(s, list, p, 0, list.pair_batches());
   const bool rot = key.friction && key.rotation;
+  for (auto* v : {&s.fx, &s.fy, &s.tq}) v->assign(s.n + 1, 0.0);
   for (std::size_t i = 0; i < s.n; ++i) {
     const PairSum f = sum_pairs_of(list, i);
     s.fx[i] = f.fx;

@@ -7,6 +7,7 @@ namespace dempack {
 namespace {
 template <class V>
 void apply(V& v, const std::vector<std::int32_t>& order, std::size_t n) {
+  if (v.empty()) return;  // an array that is not in use (fx, fy, tq)
   V out(v.size());
   for (std::size_t k = 0; k < n; ++k) out[k] = v[static_cast<std::size_t>(order[k])];
   for (std::size_t k = n; k < v.size(); ++k) out[k] = v[k];
@@ -17,8 +18,8 @@ void apply(V& v, const std::vector<std::int32_t>& order, std::size_t n) {
 void ParticleStore::resize(std::size_t count) {
   n = count;
   const std::size_t s = count + 1;
-  for (auto* v : {&x, &y, &vx, &vy, &theta, &omega, &fx, &fy, &tq, &r, &m, &inv_m, &inv_I, &x_ref, &y_ref})
-    v->assign(s, 0.0);
+  for (auto* v : {&x, &y, &vx, &vy, &theta, &omega, &r, &m, &inv_m, &inv_I, &x_ref, &y_ref}) v->assign(s, 0.0);
+  for (auto* v : {&fx, &fy, &tq}) v->clear();
   for (auto& w : wall_delta) w.assign(s, 0.0);
   id.assign(s, -1);
   slot_of_id.assign(count, 0);

@@ -27,7 +27,10 @@ enum WallIndex : int { kWallLeft = 0, kWallRight = 1, kWallBottom = 2, kWallTop 
 struct ParticleStore {
   std::size_t n = 0;
   avec<double> x, y, vx, vy, theta, omega;  // state (v, omega: leapfrog half-step values)
-  avec<double> fx, fy, tq;                  // pair forces and torque of the current step
+  // Pair force and torque sums, for tests and benchmarks only (kernels::evaluate_pair_forces
+  // sizes them): the engine's finish pass sums each particle's pair results and uses them
+  // at once, so a simulation keeps these empty.
+  avec<double> fx, fy, tq;
   avec<double> r, m, inv_m, inv_I;          // per-particle constants
   avec<double> x_ref, y_ref;                // positions at the last neighbour-list build
   std::array<avec<double>, 4> wall_delta;   // tangential elongation per wall

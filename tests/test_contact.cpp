@@ -105,9 +105,9 @@ Impact pair_impact(SceneConfig sc, double r1, double r2, double vrel, double dt,
     } else if (touched) {
       ++apart_after_touch;
     }
-    const auto& t = sim.store();
     const auto ii = state(0);
-    out.max_force = std::max(out.max_force, std::hypot(t.fx[ii], t.fy[ii]));
+    const auto fi = kernels::sum_pairs_of(sim.neighbors(), ii);  // the pair force of this step
+    out.max_force = std::max(out.max_force, std::hypot(fi.fx, fi.fy));
     const auto p = momentum();
     out.max_momentum_error = std::max(out.max_momentum_error, std::hypot(p.first - p0.first, p.second - p0.second) / pscale);
   }
