@@ -7,7 +7,8 @@ so the fill stays the same. Each N runs twice, for a short and a longer duration
 the cost is the *difference* of the two runs' CPU time (user + system, from the child's
 rusage) over the extra particle-steps: placement, set-up and output cancel out, and CPU
 time, unlike wall time, is not inflated when other work shares the machine. Peak memory
-is the child's maximum resident set size.
+is the child's maximum resident set size; the engine's own share (particle storage,
+neighbour list, rebuild buffers: summary.json engine_memory_bytes) is given beside it.
 
 The window is the first fraction of a millisecond after placement (the disks are
 falling and meet few contacts), the same state for every N. The taller boxes carry a
@@ -48,7 +49,8 @@ def run_once(binary, n, ms, threads, workdir):
     with open(summary_path) as fh:
         s = json.load(fh)
     return {"cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_bytes": ru.ru_maxrss * 1024, "steps": s["steps"],
-            "entries": s["neighbor"]["entries"], "wall_s": s["wall_time_s"]}
+            "entries": s["neighbor"]["entries"], "wall_s": s["wall_time_s"],
+            "engine_bytes": s.get("engine_memory_bytes")}
 
 
 def main():
@@ -72,29 +74,33 @@ def main():
     rows = []
     with tempfile.TemporaryDirectory(prefix="dempack-scale-") as work:
         for n in ns:
-            costs, rss = [], []
+            costs, rss, eng = [], [], []
             for rep in range(a.repeats):
                 short = run_once(a.binary, n, a.short_ms, a.threads, work)
                 long_ = run_once(a.binary, n, a.long_ms, a.threads, work)
                 extra = (long_["steps"] - short["steps"]) * n
                 costs.append((long_["cpu_s"] - short["cpu_s"]) / extra)
                 rss.append(long_["maxrss_bytes"])
+                eng.append(long_["engine_bytes"] or 0)
                 print(f"scale: N = {n}, repeat {rep + 1}/{a.repeats}: {costs[-1] * 1e9:.1f} ns CPU per particle-step, "
                       f"peak RSS {rss[-1] / 2**20:.1f} MiB", file=sys.stderr)
             rows.append({"n": n, "cpu_ns_per_particle_step": statistics.median(costs) * 1e9,
                          "all_ns": [c * 1e9 for c in costs], "peak_rss_bytes": max(rss),
-                         "rss_bytes_per_particle": max(rss) / n, "threads": a.threads})
+                         "rss_bytes_per_particle": max(rss) / n, "engine_bytes_per_particle": max(eng) / n,
+                         "threads": a.threads})
     base = rows[0]["cpu_ns_per_particle_step"]
     # Memory per particle without the process's fixed part (code, libraries, HDF5): the
     # slope of peak RSS between the two largest N.
     slope = None
     if len(rows) >= 2 and rows[-1]["n"] != rows[-2]["n"]:
         slope = (rows[-1]["peak_rss_bytes"] - rows[-2]["peak_rss_bytes"]) / (rows[-1]["n"] - rows[-2]["n"])
-    lines = ["| N | CPU ns per particle-step (median) | relative to N = %d | peak RSS (MiB) | RSS / N (bytes) |" % rows[0]["n"],
-             "|---|---|---|---|---|"]
+    lines = ["| N | CPU ns per particle-step (median) | relative to N = %d | peak RSS (MiB) | RSS / N (bytes) "
+             "| engine / N (bytes) |" % rows[0]["n"],
+             "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['n']} | {r['cpu_ns_per_particle_step']:.1f} | {r['cpu_ns_per_particle_step'] / base:.2f}x | "
-                     f"{r['peak_rss_bytes'] / 2**20:.1f} | {r['rss_bytes_per_particle']:.0f} |")
+                     f"{r['peak_rss_bytes'] / 2**20:.1f} | {r['rss_bytes_per_particle']:.0f} | "
+                     f"{r['engine_bytes_per_particle']:.0f} |")
     if slope is not None:
         lines.append("")
         lines.append(f"Marginal memory (slope of peak RSS between the two largest N): {slope:.0f} bytes per particle.")

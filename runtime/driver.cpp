@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <bit>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -246,7 +247,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   struct Sample { double packing = 0, packing_corr = 0, height = 0, z = 0, ek = 0, ek_rot = 0; };
   auto measure = [&] {
     Sample s;
-    const auto o = sim.id_ordered();
+    const auto o = sim.id_ordered(true);
     analysis::Config c{n, o.x.data(), o.y.data(), o.r.data(), sc.width, sc.height};
     const auto pd = analysis::packing_density(c);
     s.packing = pd.plain;
@@ -343,11 +344,23 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   // one (a copy costs about one step; chunks are at most a few hundred steps). Two are
   // kept, because a guard stop in the first step of a chunk can reject the chunk's own
   // starting positions; the newer one with a step count below the failing step is saved.
+  // A copy leaves out what it can restore at the stop: the radii (constant, taken from
+  // the simulation) and the wall elongations other than the few non-zero ones.
   struct GoodState {
     bool valid = false;
-    EngineState engine;
+    EngineState engine;  // r and wall_delta empty: see walls and full()
+    std::array<std::vector<std::pair<std::uint32_t, double>>, 4> walls;  // (index in id order, delta), non-zero bits only
     double peak = 0, t_peak = 0;
     std::uint64_t frames = 0, samples = 0;
+    EngineState full(const Simulation& s) const {
+      EngineState e = engine;
+      e.r = s.id_ordered(true).r;
+      for (std::size_t w = 0; w < 4; ++w) {
+        e.wall_delta[w].assign(e.x.size(), 0.0);
+        for (const auto& [k, d] : walls[w]) e.wall_delta[w][k] = d;
+      }
+      return e;
+    }
   };
   constexpr std::int64_t kGoodEvery = 50;
   GoodState good_new, good_old;
@@ -356,6 +369,15 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     good_old = std::move(good_new);
     good_new.valid = true;
     good_new.engine = sim.save_state();
+    std::vector<double>().swap(good_new.engine.r);  // frees it (`= {}` would keep the capacity)
+    for (std::size_t w = 0; w < 4; ++w) {
+      auto& dense = good_new.engine.wall_delta[w];
+      auto& sparse = good_new.walls[w];
+      sparse.clear();
+      for (std::size_t k = 0; k < dense.size(); ++k)
+        if (std::bit_cast<std::uint64_t>(dense[k]) != 0) sparse.emplace_back(static_cast<std::uint32_t>(k), dense[k]);
+      std::vector<double>().swap(dense);
+    }
     good_new.peak = peak;
     good_new.t_peak = t_peak;
     good_new.frames = traj ? traj->frames_written() : 0;
@@ -457,7 +479,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     if (good) {
       try {
         write_text_atomically(dir / "last_good.bin",
-                              encode_checkpoint(make_checkpoint(good->engine, good->peak, good->t_peak, good->frames, good->samples)));
+                              encode_checkpoint(make_checkpoint(good->full(sim), good->peak, good->t_peak, good->frames, good->samples)));
         saved = (dir / "last_good.bin").string();
       } catch (const std::exception& e) {
         std::cerr << "dempack: warning: last good state not saved: " << e.what() << '\n';
@@ -543,6 +565,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   j["peak_relative_overlap"] = std::max(sim.peak_relative_overlap(), sim.max_relative_overlap());
   j["effects"] = sim.effects().describe();
   j["neighbor"] = {{"skin_m", sim.skin()}, {"list_builds", sim.list_builds()}, {"entries", sim.neighbors().entries()}};
+  j["engine_memory_bytes"] = sim.memory_bytes();
   j["phase_times_s"] = {{"pair", pt.pair}, {"neighbor", pt.neighbor}, {"sort", pt.sort}, {"integrate", pt.integrate},
                         {"other", std::max(0.0, wall - loop)}};
   j["placement_attempts"] = sim.placement_attempts();

@@ -513,24 +513,46 @@ std::uint64_t Simulation::state_hash() const {
   return f.h;
 }
 
-Simulation::IdOrdered Simulation::id_ordered() const {
+Simulation::IdOrdered Simulation::id_ordered(bool positions_only) const {
   const ParticleStore& s = store_;
   IdOrdered o;
-  for (auto* v : {&o.x, &o.y, &o.vx, &o.vy, &o.theta, &o.omega, &o.r, &o.m}) v->resize(s.n);
-  o.id.resize(s.n);
+  for (auto* v : {&o.x, &o.y, &o.r}) v->resize(s.n);
   for (std::size_t k = 0; k < s.n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
     o.x[k] = s.x[i];
     o.y[k] = s.y[i];
+    o.r[k] = s.r[i];
+  }
+  if (positions_only) return o;
+  for (auto* v : {&o.vx, &o.vy, &o.theta, &o.omega, &o.m}) v->resize(s.n);
+  o.id.resize(s.n);
+  for (std::size_t k = 0; k < s.n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
     o.vx[k] = s.vx[i];
     o.vy[k] = s.vy[i];
     o.theta[k] = s.theta[i];
     o.omega[k] = s.omega[i];
-    o.r[k] = s.r[i];
     o.m[k] = s.m[i];
     o.id[k] = static_cast<std::int64_t>(k);
   }
   return o;
+}
+
+std::size_t Simulation::memory_bytes() const {
+  auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
+  const ParticleStore& s = store_;
+  std::size_t t = 0;
+  for (const auto* v : {&s.x, &s.y, &s.vx, &s.vy, &s.theta, &s.omega, &s.fx, &s.fy, &s.tq, &s.r, &s.m, &s.inv_m, &s.inv_I,
+                        &s.x_ref, &s.y_ref, &s.wall_delta[0], &s.wall_delta[1], &s.wall_delta[2], &s.wall_delta[3]})
+    t += b(*v);
+  t += b(s.id) + b(s.slot_of_id);
+  const NeighborList& l = list_;
+  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.pres);
+  const NeighborScratch& c = scratch_;
+  t += b(c.old_pair_start) + b(c.old_pj) + b(c.old_delta) + b(c.old_id) + b(c.old_slot_of_id) + b(c.ebase) + b(c.pbase) +
+       b(c.pos);
+  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.offs) + b(blk.owns);
+  return t;
 }
 
 }  // namespace dempack

@@ -134,12 +134,16 @@ class Simulation {
   // elongations, then every non-zero pair elongation as (partner id, delta), ascending.
   std::uint64_t state_hash() const;
 
-  // Copies of the per-particle arrays in id order (for output and analysis).
+  // Copies of the per-particle arrays in id order (for output and analysis);
+  // positions_only: x, y and r only (the others stay empty).
   struct IdOrdered {
     std::vector<double> x, y, vx, vy, theta, omega, r, m;
     std::vector<std::int64_t> id;
   };
-  IdOrdered id_ordered() const;
+  IdOrdered id_ordered(bool positions_only = false) const;
+  // Bytes held by the engine's particle storage, neighbour list and rebuild buffers
+  // (capacities; the search grids, allocated within each rebuild, are not included).
+  std::size_t memory_bytes() const;
 
   // Pair history in id terms (tests): (id_a, id_b, delta) for every non-zero entry.
   struct HistoryEntry {

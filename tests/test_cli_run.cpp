@@ -133,6 +133,11 @@ TEST_F(CliRun, SummaryValuesAreConsistent) {
   EXPECT_NEAR(j["simulated_time_s"].get<double>(), 2e-3, 1e-12);
   EXPECT_GT(j["wall_time_s"].get<double>(), 0.0);
   EXPECT_GT(j["particle_steps_per_s"].get<double>(), 0.0);
+  // The engine holds at least its 12 per-particle doubles and 4 wall elongations, and a
+  // 200-disk scene's lists and buffers stay within a few kB per disk.
+  const double mem = j["engine_memory_bytes"].get<double>() / j["n_particles"].get<double>();
+  EXPECT_GE(mem, 16.0 * 8.0);
+  EXPECT_LT(mem, 4096.0);
   const double pd = j["packing_density"].get<double>();
   EXPECT_GT(pd, 0.0);
   EXPECT_LT(pd, 0.9069);  // below the densest packing of disks
