@@ -86,10 +86,16 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       const double dist = ((d.axis == 0 ? x : y) - d.origin) * d.sign;
       if (r - dist > p.law.overlap_bound * r && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
     }
+    double* rec = s.rec.data() + ParticleStore::kRec * i;  // the pair kernel's copy
+    rec[ParticleStore::kRecX] = x;
+    rec[ParticleStore::kRecY] = y;
+    rec[ParticleStore::kRecVx] = vx;
+    rec[ParticleStore::kRecVy] = vy;
     if constexpr (E::rotation) {
       const double om = s.omega[i] + tq * s.inv_I[i] * dtk;
       s.omega[i] = om;
       s.theta[i] += om * dtd;
+      rec[ParticleStore::kRecOmega] = om;
     }
     const double ddx = x - s.x_ref[i], ddy = y - s.y_ref[i];
     const double d2 = ddx * ddx + ddy * ddy;

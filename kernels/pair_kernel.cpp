@@ -68,6 +68,7 @@ void pair_forces_scalar(const ParticleStore& s, NeighborList& list, const LawPar
 
 void evaluate_pair_forces(ParticleStore& s, NeighborList& list, const LawParams& p, const PairKernelKey& key,
                           bool scalar) {
+  s.refresh_records();  // the caller may have changed the arrays since the last rebuild
   if (scalar) pair_forces_scalar(s, list, p, key, 0, list.pi.size());
   else select_pair_kernel(key)(s, list, p, 0, list.pair_batches());
   const bool rot = key.friction && key.rotation;

@@ -16,6 +16,8 @@ bool pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
   const double* OM = s.omega.data();
   const double* R = s.r.data();
   const double* M = s.m.data();
+  const double* REC = s.rec.data();
+  (void)X, (void)Y, (void)VX, (void)VY, (void)OM, (void)R, (void)M, (void)REC;  // one of the two load paths uses them
   // Guard, without a square root: overlap > bound r_min  <=>  d < rsum - bound r_min,
   // and the right side is positive for any bound < 2.
   const Vd bound(p.overlap_bound);
@@ -24,6 +26,24 @@ bool pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
     const std::size_t k = b * W;
     const std::int32_t* ii = list.pi.data() + k;
     const std::int32_t* jj = list.pj.data() + k;
+#if defined(__AVX512F__)
+    // Both sides from the packed records (ParticleStore::rec): the same values as the
+    // arrays hold, so the same bits as the gathers below.
+    Vd a[8], c[8];
+    simd::load_transpose8(REC, ii, a);
+    simd::load_transpose8(REC, jj, c);
+    const Vd dx = c[ParticleStore::kRecX] - a[ParticleStore::kRecX];
+    const Vd dy = c[ParticleStore::kRecY] - a[ParticleStore::kRecY];
+    const Vd dvx = a[ParticleStore::kRecVx] - c[ParticleStore::kRecVx];
+    const Vd dvy = a[ParticleStore::kRecVy] - c[ParticleStore::kRecVy];
+    const Vd ri = a[ParticleStore::kRecR], rj = c[ParticleStore::kRecR];
+    Vd wsum(0.0), meff(0.0), delta(0.0);
+    if constexpr (E::rotation) wsum = ri * a[ParticleStore::kRecOmega] + rj * c[ParticleStore::kRecOmega];
+    if constexpr (E::damping == Damping::Restitution) {
+      const Vd mi = a[ParticleStore::kRecM], mj = c[ParticleStore::kRecM];
+      meff = mi * mj / (mi + mj);
+    }
+#else
     const Vd dx = simd::gather(X, jj) - simd::gather(X, ii);
     const Vd dy = simd::gather(Y, jj) - simd::gather(Y, ii);
     const Vd dvx = simd::gather(VX, ii) - simd::gather(VX, jj);
@@ -35,6 +55,7 @@ bool pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
       const Vd mi = simd::gather(M, ii), mj = simd::gather(M, jj);
       meff = mi * mj / (mi + mj);
     }
+#endif
     if constexpr (E::friction) delta = Vd::load_aligned(list.delta.data() + k);
     const Vd lim = (ri + rj) - bound * xsimd::min(ri, rj);
     deep = deep || (dx * dx + dy * dy < lim * lim);

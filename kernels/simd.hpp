@@ -40,6 +40,33 @@ inline Vd gather(const double* src, const std::int32_t* idx) {
 
 inline Vd select(const Md& m, const Vd& a, const Vd& b) { return xsimd::select(m, a, b); }
 
+#if defined(__AVX512F__)
+// The fields of 8 records of 8 doubles each (rec + 8 idx[l], 64-byte aligned), as 8
+// vectors: out[f] lane l = rec[8 idx[l] + f]. Eight aligned loads and a three-stage
+// 8 x 8 transpose (8 unpacks, 16 128-bit shuffles), where gathering the same fields
+// would take 8 gathers of 8 scattered elements.
+inline void load_transpose8(const double* rec, const std::int32_t* idx, Vd out[8]) {
+  __m512d r[8];
+  for (int l = 0; l < 8; ++l) r[l] = _mm512_load_pd(rec + 8 * static_cast<std::ptrdiff_t>(idx[l]));
+  // a[2k] = (r[2k].f, r[2k+1].f) for even f, a[2k+1] for odd f, per 128-bit chunk.
+  __m512d a[8];
+  for (int k = 0; k < 4; ++k) {
+    a[2 * k] = _mm512_unpacklo_pd(r[2 * k], r[2 * k + 1]);
+    a[2 * k + 1] = _mm512_unpackhi_pd(r[2 * k], r[2 * k + 1]);
+  }
+  for (int odd = 0; odd < 2; ++odd) {
+    const __m512d b0 = _mm512_shuffle_f64x2(a[odd], a[2 + odd], 0x88);
+    const __m512d b1 = _mm512_shuffle_f64x2(a[odd], a[2 + odd], 0xDD);
+    const __m512d b2 = _mm512_shuffle_f64x2(a[4 + odd], a[6 + odd], 0x88);
+    const __m512d b3 = _mm512_shuffle_f64x2(a[4 + odd], a[6 + odd], 0xDD);
+    out[0 + odd] = Vd(_mm512_shuffle_f64x2(b0, b2, 0x88));
+    out[4 + odd] = Vd(_mm512_shuffle_f64x2(b0, b2, 0xDD));
+    out[2 + odd] = Vd(_mm512_shuffle_f64x2(b1, b3, 0x88));
+    out[6 + odd] = Vd(_mm512_shuffle_f64x2(b1, b3, 0xDD));
+  }
+}
+#endif
+
 // Stores a, b, c interleaved: out[3l] = a[l], out[3l + 1] = b[l], out[3l + 2] = c[l] for
 // every lane l (3 W doubles; out needs no alignment). On AVX-512 this is six two-source
 // permutes and three full stores; elsewhere a lane loop through the stack.

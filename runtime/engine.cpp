@@ -202,6 +202,7 @@ Simulation::Simulation(const SceneConfig& scene, const EngineState& st, const En
     s.y[i] = st.y[k];
     for (std::size_t w = 0; w < 4; ++w) s.wall_delta[w][i] = st.wall_delta[w][k];
   }
+  s.refresh_records();  // the pair kernel's copy of the positions just put back
   install_pair_history(st.history);
   steps_ = st.steps;
   list_.builds = static_cast<std::size_t>(st.list_builds);

@@ -320,7 +320,10 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     const auto order = morton_order(s, p);
     bool same = true;
     for (std::size_t k = 0; k < n && same; ++k) same = order[k] == static_cast<std::int32_t>(k);
-    if (!same) s.permute(order);
+    if (!same) s.permute(order);  // refreshes the records too
+    else s.refresh_records();
+  } else {
+    s.refresh_records();
   }
 
   const Search se = make_search(s, p);

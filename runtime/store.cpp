@@ -21,6 +21,7 @@ void ParticleStore::resize(std::size_t count) {
   for (auto* v : {&x, &y, &vx, &vy, &theta, &omega, &r, &m, &inv_m, &inv_I, &x_ref, &y_ref}) v->assign(s, 0.0);
   for (auto* v : {&fx, &fy, &tq}) v->clear();
   for (auto& w : wall_delta) w.assign(s, 0.0);
+  rec.assign(kRec * s, 0.0);
   id.assign(s, -1);
   slot_of_id.assign(count, 0);
   for (std::size_t i = 0; i < count; ++i) {
@@ -40,6 +41,22 @@ void ParticleStore::set_ghost() {
   m[n] = 1.0;
   inv_m[n] = inv_I[n] = 0.0;
   id[n] = -1;
+  refresh_records();
+}
+
+void ParticleStore::refresh_records() {
+  if (rec.size() < kRec * (n + 1)) rec.assign(kRec * (n + 1), 0.0);
+  for (std::size_t i = 0; i <= n; ++i) {
+    double* q = rec.data() + kRec * i;
+    q[kRecX] = x[i];
+    q[kRecY] = y[i];
+    q[kRecVx] = vx[i];
+    q[kRecVy] = vy[i];
+    q[kRecR] = r[i];
+    q[kRecOmega] = omega[i];
+    q[kRecM] = m[i];
+    q[7] = 0.0;
+  }
 }
 
 void ParticleStore::permute(const std::vector<std::int32_t>& order) {
@@ -54,6 +71,7 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order) {
       apply(id, order, n);
   });
   for (std::size_t k = 0; k < n; ++k) slot_of_id[static_cast<std::size_t>(id[k])] = static_cast<std::int32_t>(k);
+  refresh_records();
 }
 
 }  // namespace dempack

@@ -34,11 +34,20 @@ struct ParticleStore {
   avec<double> r, m, inv_m, inv_I;          // per-particle constants
   avec<double> x_ref, y_ref;                // positions at the last neighbour-list build
   std::array<avec<double>, 4> wall_delta;   // tangential elongation per wall
+  // The pair kernel's packed copy of what it reads: one 64-byte record per slot (n + 1),
+  // fields kRecX..kRecM (the eighth is unused). On AVX-512 the kernel loads a batch's
+  // 8 records and transposes them, where it would gather 6-7 scattered fields per side.
+  // refresh_records() writes them from the arrays (every list rebuild does); the finish
+  // pass then updates x, y, v and omega as it advances them.
+  static constexpr std::size_t kRec = 8;
+  enum RecField : std::size_t { kRecX = 0, kRecY, kRecVx, kRecVy, kRecR, kRecOmega, kRecM };
+  avec<double> rec;
   std::vector<std::int64_t> id;
   std::vector<std::int32_t> slot_of_id;
 
   void resize(std::size_t count);
   void set_ghost();  // (re)writes slot n
+  void refresh_records();  // rec of every slot, ghost included, from the arrays
   // Applies `order` (new slot k takes old slot order[k]) to every per-particle array.
   void permute(const std::vector<std::int32_t>& order);
 };
