@@ -42,11 +42,15 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       tq = s.tq[i];
     }
     const double rw = E::rotation ? r * s.omega[i] : 0.0;
+    double* rec = s.rec.data() + ParticleStore::kRec * i;  // the pair kernel's copy, and the wall flag
     // Most particles touch no wall: one test replaces the loop, which would only reset
-    // their wall histories.
+    // their wall histories, and the record's flag says whether there is any to reset (so
+    // that the four wall arrays are not written for every particle and step).
     const bool near = s.x[i] < r || s.x[i] > p.width - r || s.y[i] < r || s.y[i] > p.height - r;
-    if (!near)
+    if (!near && rec[ParticleStore::kRecWall] != 0.0) {
       for (int w = 0; w < nw; ++w) s.wall_delta[static_cast<std::size_t>(wall_index[w])][i] = 0.0;
+      rec[ParticleStore::kRecWall] = 0.0;
+    }
     for (int w = 0; near && w < nw; ++w) {
       const WallDef& d = defs[w];
       const double c = d.axis == 0 ? s.x[i] : s.y[i];
@@ -61,6 +65,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
         delta = 0.0;
       }
     }
+    if (near) rec[ParticleStore::kRecWall] = ParticleStore::wall_flag(s, i);
     if constexpr (Background) {
       fx -= p.gamma_b * s.vx[i];
       fy -= p.gamma_b * s.vy[i];
@@ -86,7 +91,6 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       const double dist = ((d.axis == 0 ? x : y) - d.origin) * d.sign;
       if (r - dist > p.law.overlap_bound * r && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
     }
-    double* rec = s.rec.data() + ParticleStore::kRec * i;  // the pair kernel's copy
     rec[ParticleStore::kRecX] = x;
     rec[ParticleStore::kRecY] = y;
     rec[ParticleStore::kRecVx] = vx;

@@ -55,7 +55,7 @@ void ParticleStore::refresh_records() {
     q[kRecR] = r[i];
     q[kRecOmega] = omega[i];
     q[kRecM] = m[i];
-    q[7] = 0.0;
+    q[kRecWall] = wall_flag(*this, i);
   }
 }
 

@@ -12,6 +12,7 @@
 #pragma once
 
 #include <array>
+#include <bit>
 #include <cstdint>
 #include <vector>
 
@@ -35,12 +36,18 @@ struct ParticleStore {
   avec<double> x_ref, y_ref;                // positions at the last neighbour-list build
   std::array<avec<double>, 4> wall_delta;   // tangential elongation per wall
   // The pair kernel's packed copy of what it reads: one 64-byte record per slot (n + 1),
-  // fields kRecX..kRecM (the eighth is unused). On AVX-512 the kernel loads a batch's
-  // 8 records and transposes them, where it would gather 6-7 scattered fields per side.
-  // refresh_records() writes them from the arrays (every list rebuild does); the finish
-  // pass then updates x, y, v and omega as it advances them.
+  // fields kRecX..kRecM. On AVX-512 the kernel loads a batch's 8 records and transposes
+  // them, where it would gather 6-7 scattered fields per side. refresh_records() writes
+  // them from the arrays (every list rebuild does); the finish pass then updates x, y, v
+  // and omega as it advances them. The eighth field, kRecWall, is the finish pass's own:
+  // 1 if some wall elongation of the particle may be non-zero (wall_flag), else 0.
   static constexpr std::size_t kRec = 8;
-  enum RecField : std::size_t { kRecX = 0, kRecY, kRecVx, kRecVy, kRecR, kRecOmega, kRecM };
+  enum RecField : std::size_t { kRecX = 0, kRecY, kRecVx, kRecVy, kRecR, kRecOmega, kRecM, kRecWall };
+  static double wall_flag(const ParticleStore& s, std::size_t i) {
+    bool any = false;  // by bits: a -0.0 is reset to +0.0 like any other elongation
+    for (const auto& w : s.wall_delta) any |= std::bit_cast<std::uint64_t>(w[i]) != 0;
+    return any ? 1.0 : 0.0;
+  }
   avec<double> rec;
   std::vector<std::int64_t> id;
   std::vector<std::int32_t> slot_of_id;
