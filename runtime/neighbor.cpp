@@ -205,11 +205,30 @@ inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, s
   return dx * dx + dy * dy < c * c;
 }
 
-// Sorts a short run of (partner id, slot) pairs: insertion sort for the common short
-// lists, std::sort beyond.
+// Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct).
+// - up to 12: insertion sort, the common contacts-only lists;
+// - up to 96 (the attraction's lists of about 30): each item's rank is the number of
+//   smaller ids, counted without branches over a contiguous copy of the ids (the compiler
+//   vectorizes the count), and the item goes straight to its place. Insertion sort's
+//   mispredicted exits made the sort twice the candidate scan with the attraction on.
+// - beyond: std::sort.
 inline void sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e) {
-  if (e - b > 48) {
+  const std::ptrdiff_t n = e - b;
+  if (n > 96) {
     std::sort(b, e);
+    return;
+  }
+  if (n > 12) {
+    std::int32_t ids[96];
+    std::pair<std::int32_t, std::int32_t> tmp[96];
+    for (std::ptrdiff_t k = 0; k < n; ++k) ids[k] = b[k].first;
+    for (std::ptrdiff_t k = 0; k < n; ++k) {
+      const std::int32_t v = ids[k];
+      std::int32_t rank = 0;
+      for (std::ptrdiff_t q = 0; q < n; ++q) rank += ids[q] < v;
+      tmp[rank] = b[k];
+    }
+    std::copy(tmp, tmp + n, b);
     return;
   }
   for (auto* it = b + 1; it < e; ++it) {
