@@ -61,6 +61,48 @@ inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) {
   return r;
 }
 
+// sum_pairs_of for particles i and j at once, each in its own canonical order (the same
+// bits as two calls). Each sum is a serial chain of additions whose latency bounds the
+// finish pass once lists are long (the attraction's ~30 entries); walking the two lists
+// side by side keeps two independent chains in flight.
+inline void sum_pairs_of2(const NeighborList& l, std::size_t i, std::size_t j, PairSum& ri, PairSum& rj) {
+  const std::int32_t* inc = l.inc.data();
+  const double* pres = l.pres.data();
+  auto ki = static_cast<std::size_t>(l.start[i]), kj = static_cast<std::size_t>(l.start[j]);
+  const std::size_t ei = ki + static_cast<std::size_t>(l.count[i]), ej = kj + static_cast<std::size_t>(l.count[j]);
+  double ax = 0, ay = 0, at = 0, bx = 0, by = 0, bt = 0;
+  for (; ki < ei && kj < ej; ++ki, ++kj) {
+    const std::int32_t ci = inc[ki], cj = inc[kj];
+    const double si = static_cast<double>(1 - 2 * (ci & 1)), sj = static_cast<double>(1 - 2 * (cj & 1));
+    const double* pa = pres + 3 * static_cast<std::size_t>(ci >> 1);
+    const double* pb = pres + 3 * static_cast<std::size_t>(cj >> 1);
+    ax += si * pa[0];
+    bx += sj * pb[0];
+    ay += si * pa[1];
+    by += sj * pb[1];
+    at += pa[2];
+    bt += pb[2];
+  }
+  for (; ki < ei; ++ki) {
+    const std::int32_t c = inc[ki];
+    const double sg = static_cast<double>(1 - 2 * (c & 1));
+    const double* pa = pres + 3 * static_cast<std::size_t>(c >> 1);
+    ax += sg * pa[0];
+    ay += sg * pa[1];
+    at += pa[2];
+  }
+  for (; kj < ej; ++kj) {
+    const std::int32_t c = inc[kj];
+    const double sg = static_cast<double>(1 - 2 * (c & 1));
+    const double* pb = pres + 3 * static_cast<std::size_t>(c >> 1);
+    bx += sg * pb[0];
+    by += sg * pb[1];
+    bt += pb[2];
+  }
+  ri = PairSum{ax, ay, at};
+  rj = PairSum{bx, by, bt};
+}
+
 // Whole pair phase for tests and benchmarks: evaluate all pairs (SIMD or scalar), then
 // write every particle's sums into s.fx, s.fy and s.tq.
 void evaluate_pair_forces(ParticleStore& s, NeighborList& list, const LawParams& p, const PairKernelKey& key,
