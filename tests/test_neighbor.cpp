@@ -589,5 +589,41 @@ TEST(Neighbor, DeterministicModeIndependentOfSortIntervalAndSkin) {
   EXPECT_NE(fresh.state_hash(), hashes[0]);
 }
 
+
+// The pair kernel's packed records (ParticleStore::rec) must hold exactly what the arrays
+// hold, for every slot and after every kind of step (lists rebuilt or reused, re-sorts),
+// and the wall flag must be set for every particle whose wall elongations are not all
+// zero: the finish pass skips the wall arrays of particles whose flag is clear.
+TEST(Records, MatchTheArraysAndFlagEveryWallHistory) {
+  const SceneConfig sc = dense_scene();
+  Simulation sim(sc, agitated(sc, 0.02, 11), EngineOptions{2, true});
+  std::size_t flagged = 0, wall_contacts = 0;
+  for (int chunk = 0; chunk < 6; ++chunk) {
+    sim.run_steps(40);
+    const ParticleStore& s = sim.store();
+    ASSERT_GE(s.rec.size(), ParticleStore::kRec * (s.n + 1));
+    for (std::size_t i = 0; i <= s.n; ++i) {  // the ghost slot too
+      const double* q = s.rec.data() + ParticleStore::kRec * i;
+      ASSERT_EQ(std::bit_cast<std::uint64_t>(q[ParticleStore::kRecX]), std::bit_cast<std::uint64_t>(s.x[i])) << "slot " << i;
+      ASSERT_EQ(std::bit_cast<std::uint64_t>(q[ParticleStore::kRecY]), std::bit_cast<std::uint64_t>(s.y[i])) << "slot " << i;
+      ASSERT_EQ(std::bit_cast<std::uint64_t>(q[ParticleStore::kRecVx]), std::bit_cast<std::uint64_t>(s.vx[i])) << "slot " << i;
+      ASSERT_EQ(std::bit_cast<std::uint64_t>(q[ParticleStore::kRecVy]), std::bit_cast<std::uint64_t>(s.vy[i])) << "slot " << i;
+      ASSERT_EQ(std::bit_cast<std::uint64_t>(q[ParticleStore::kRecOmega]), std::bit_cast<std::uint64_t>(s.omega[i])) << "slot " << i;
+      ASSERT_EQ(q[ParticleStore::kRecR], s.r[i]) << "slot " << i;
+      ASSERT_EQ(q[ParticleStore::kRecM], s.m[i]) << "slot " << i;
+      if (i == s.n) continue;
+      const bool any = ParticleStore::wall_flag(s, i) != 0.0;
+      if (any) {
+        ASSERT_EQ(q[ParticleStore::kRecWall], 1.0) << "slot " << i << " has a wall history but no flag";
+      }
+      flagged += q[ParticleStore::kRecWall] != 0.0;
+      wall_contacts += any;
+    }
+  }
+  // The test must see wall contacts, or it checks nothing about the flag.
+  EXPECT_GT(wall_contacts, 20u);
+  EXPECT_GE(flagged, wall_contacts);
+}
+
 }  // namespace
 }  // namespace dempack
