@@ -379,8 +379,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     out.pairs = pairs;
   });
 
-  // Offsets: full list and owned pairs (partner id > own id). The
-  // blocks' bases are a prefix sum over the few blocks; within a block, in parallel.
+  // Offsets: full list and owned pairs (partner id > own id). The blocks' bases are a
+  // prefix sum over the few blocks; within a block, in parallel.
   auto& ebase = scratch.ebase;
   auto& pbase = scratch.pbase;
   ebase.resize(nblocks + 1);
