@@ -6,6 +6,8 @@
 // pairs) per second. Environment: DEMPACK_BENCH_N overrides N (CI runs a small smoke
 // version), DEMPACK_BENCH_THREADS the thread count (default 1).
 #include <benchmark/benchmark.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
 #include <cstdlib>
@@ -76,8 +78,19 @@ void BM_PairKernel(benchmark::State& st) {
   NeighborList l = p.sim->neighbors();
   const auto fn = kernels::select_pair_kernel(p.sim->pair_key());
   const auto law = law_params(p.scene);
+  // On DEMPACK_BENCH_THREADS threads, split by pair batches as the engine does, but with
+  // no other phase in between: the same data stays with the same cores.
+  const int threads = static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1));
+  tbb::task_arena arena(threads);
   for (auto _ : st) {
-    fn(s, l, law, 0, l.pair_batches());
+    if (threads == 1) {
+      fn(s, l, law, 0, l.pair_batches());
+    } else {
+      arena.execute([&] {
+        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, l.pair_batches(), 256),
+                          [&](const auto& r) { fn(s, l, law, r.begin(), r.end()); });
+      });
+    }
     benchmark::DoNotOptimize(l.pres.data());
   }
   st.counters["particle_steps_per_s"] = benchmark::Counter(
