@@ -83,6 +83,10 @@ inline void sum_pairs_of2(const NeighborList& l, std::size_t i, std::size_t j, P
     at += pa[2];
     bt += pb[2];
   }
+  // The longer list's rest. These two loops repeat sum_pairs_of's body on purpose: one
+  // inline helper shared by all three (sums passed by reference, copied to locals) made
+  // the finish pass about 10% slower (0.95-0.98 s against 1.05-1.09 s, paper-mono-soft,
+  // 4 alternating runs, same hash).
   for (; ki < ei; ++ki) {
     const std::int32_t c = inc[ki];
     const double sg = static_cast<double>(1 - 2 * (c & 1));
