@@ -11,6 +11,7 @@
 #include <tbb/global_control.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_reduce.h>
+#include <tbb/partitioner.h>
 
 #include "runtime/placement.hpp"
 #include "runtime/fnv.hpp"
@@ -18,8 +19,6 @@
 namespace dempack {
 
 namespace {
-constexpr std::size_t kGrain = 512;       // particles per task
-constexpr std::size_t kPairGrain = 256;   // pair batches per task
 
 using Clock = std::chrono::steady_clock;
 double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
@@ -278,6 +277,35 @@ void Simulation::rebuild() {
   need_rebuild_ = false;
 }
 
+void Simulation::update_parts() {
+  // One contiguous range of particles per thread, fixed until the next rebuild, for both
+  // the pair phase (the pairs the range's particles own) and the finish pass (its
+  // particles). A thread then reads, in each phase, what it wrote in the previous one:
+  // on this project's 2-core VM a cache line written by the other core costs about
+  // 200 ns to fetch (docs/performance.md, "Two threads"), and TBB's dynamic chunks moved
+  // most lines between the cores at every phase. The ranges balance the pairs plus half
+  // a pair's worth per particle (the finish pass's share). Which thread runs which range
+  // never changes a result: every pair and every particle is computed the same way.
+  const std::size_t n = store_.n;
+  const auto T = static_cast<std::size_t>(threads_);
+  part_.assign(T + 1, n);
+  part_[0] = 0;
+  auto weight = [&](std::size_t i) { return 2.0 * list_.pair_start[i] + static_cast<double>(i); };
+  const double total = weight(n);
+  for (std::size_t t = 1; t < T; ++t) {
+    // The first particle at which the weight reaches t/T of the total (binary search).
+    std::size_t lo = part_[t - 1], hi = n;
+    const double goal = total * static_cast<double>(t) / static_cast<double>(T);
+    while (lo < hi) {
+      const std::size_t m = lo + (hi - lo) / 2;
+      if (weight(m) < goal) lo = m + 1;
+      else hi = m;
+    }
+    part_[t] = lo;
+  }
+  parts_built_ = list_.builds;
+}
+
 void Simulation::request_rebuild(bool resort) {
   need_rebuild_ = true;
   force_resort_ = force_resort_ || resort;
@@ -290,12 +318,24 @@ void Simulation::step() {
   }
   const std::size_t n = store_.n;
   auto t0 = Clock::now();
-  arena_->execute([&] {
-    // Split by pair batches, not particles: the work is proportional to pairs.
-    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, list_.pair_batches(), kPairGrain), [&](const auto& r) {
-      if (pair_fn_(store_, list_, step_params_.law, r.begin(), r.end())) deep_overlap_.store(true, std::memory_order_relaxed);
+  if (parts_built_ != list_.builds) update_parts();
+  const std::size_t T = part_.size() - 1;
+  // Part t's pairs: the batches from the one holding part t's first owned pair.
+  auto batch_of = [&](std::size_t t) {
+    return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
+  };
+  if (T == 1) {
+    if (pair_fn_(store_, list_, step_params_.law, 0, list_.pair_batches())) deep_overlap_.store(true, std::memory_order_relaxed);
+  } else {
+    arena_->execute([&] {
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
+        for (std::size_t t = r.begin(); t < r.end(); ++t) {
+          const std::size_t b0 = batch_of(t), b1 = batch_of(t + 1);
+          if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
+        }
+      }, tbb::static_partitioner());
     });
-  });
+  }
   times_.pair += since(t0);
   // The kernels flag overlaps beyond the guard's bound every step; naming them (and
   // stopping) is the rare path.
@@ -303,14 +343,18 @@ void Simulation::step() {
   t0 = Clock::now();
   step_params_.dt_kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt;
   kernels::Motion motion;
-  arena_->execute([&] {
-    motion = tbb::parallel_reduce(
-        tbb::blocked_range<std::size_t>(0, n, kGrain), kernels::Motion{},
-        [&](const auto& r, const kernels::Motion& acc) {
-          return kernels::Motion::combine(acc, finish_fn_(store_, step_params_, r.begin(), r.end()));
-        },
-        [](const kernels::Motion& a, const kernels::Motion& b) { return kernels::Motion::combine(a, b); });
-  });
+  if (T == 1) {
+    motion = finish_fn_(store_, step_params_, 0, n);
+  } else {
+    part_motion_.assign(T, kernels::Motion{});
+    arena_->execute([&] {
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
+        for (std::size_t t = r.begin(); t < r.end(); ++t)
+          part_motion_[t] = finish_fn_(store_, step_params_, part_[t], part_[t + 1]);
+      }, tbb::static_partitioner());
+    });
+    for (const auto& m : part_motion_) motion = kernels::Motion::combine(motion, m);
+  }
   times_.integrate += since(t0);
   ++steps_;
   if (motion.bad) fail_non_finite();

@@ -165,6 +165,7 @@ class Simulation {
   void init_state(const std::vector<ParticleInit>& init);
   void setup(const std::vector<ParticleInit>& init);
   void rebuild();
+  void update_parts();
   [[noreturn]] void fail_non_finite();
   void check_overlaps();
 
@@ -189,6 +190,10 @@ class Simulation {
   double peak_overlap_ = 0.0;
   std::atomic<bool> deep_overlap_{false};  // set by the kernels: some overlap beyond the guard's bound
   PhaseTimes times_;
+  // The particle ranges of the threads (update_parts), for the list of build parts_built_.
+  std::vector<std::size_t> part_;
+  std::size_t parts_built_ = static_cast<std::size_t>(-1);
+  std::vector<kernels::Motion> part_motion_;
 };
 
 }  // namespace dempack
