@@ -10,7 +10,14 @@
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
+#include <atomic>
+#include <chrono>
 #include <cstdlib>
+#include <thread>
+#ifdef __linux__
+#include <pthread.h>
+#include <sched.h>
+#endif
 #include <map>
 #include <memory>
 #include <string>
@@ -221,8 +228,73 @@ void BM_Gather(benchmark::State& st) {
                                                       benchmark::Counter::kIsRate);
 }
 
+// Core-to-core round trip: two threads pass a token through one cache line, pinned to
+// CPUs 0 and 1. On the project's 2-core VM the host places the two vCPUs on the same
+// core complex at some times (about 85 ns) and on different ones at others (about
+// 400 ns), and dempack's two-thread gain follows (docs/performance.md, "Two threads"),
+// so bench/compare_lammps.py records this figure next to its table.
+void BM_CoreToCore(benchmark::State& st) {
+  if (std::thread::hardware_concurrency() < 2) {
+    st.SkipWithError("needs two CPUs");
+    return;
+  }
+  constexpr int kTrips = 20000;
+  alignas(64) std::atomic<int> token{0};
+  std::atomic<bool> stop{false};
+  auto pin = [](int cpu) {
+#ifdef __linux__
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    CPU_SET(cpu, &set);
+    pthread_setaffinity_np(pthread_self(), sizeof set, &set);
+#else
+    (void)cpu;
+#endif
+  };
+  // The partner answers every odd value with the next even one.
+  std::thread partner([&] {
+    pin(1);
+    int seen = 0;
+    while (!stop.load(std::memory_order_relaxed)) {
+      const int v = token.load(std::memory_order_acquire);
+      if (v != seen && (v & 1)) {
+        seen = v + 1;
+        token.store(seen, std::memory_order_release);
+      }
+    }
+  });
+  pin(0);
+  int v = 0;
+  double seconds = 0.0;
+  // A partner whose CPU is busy with another process answers only when the scheduler
+  // lets it run; the deadline keeps a loaded machine (a parallel test run) from hanging.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  bool late = false;
+  for (auto _ : st) {
+    const auto t0 = std::chrono::steady_clock::now();
+    for (int k = 0; k < kTrips && !late; ++k) {
+      token.store(++v, std::memory_order_release);
+      ++v;
+      for (unsigned spins = 1; token.load(std::memory_order_acquire) != v; ++spins)
+        if ((spins & 4095) == 0 && std::chrono::steady_clock::now() > deadline) {
+          late = true;
+          break;
+        }
+    }
+    seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+  stop.store(true);
+  partner.join();
+  if (late) {
+    st.SkipWithError("CPU 1 did not answer within 5 s (busy with another process?)");
+    return;
+  }
+  st.counters["round_trip_ns"] = seconds * 1e9 / (static_cast<double>(st.iterations()) * kTrips);
+}
+
 }  // namespace
 
+BENCHMARK(BM_CoreToCore)->Unit(benchmark::kMicrosecond)->UseRealTime()->Iterations(20);
 BENCHMARK(BM_Gather)->Arg(4096)->Arg(65536)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_Effects)->Apply(variant_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_Step)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();

@@ -79,6 +79,21 @@ def run_dempack(binary, scene, threads, steps, outdir):
     return loop, j["n_particles"], j["particles_outside_box"], j["threads"]
 
 
+def core_to_core_ns(bench):
+    """Round trip of a cache line between CPUs 0 and 1 (BM_CoreToCore), or None.
+
+    On a VM the host may place the two vCPUs on one core complex (about 85 ns) or on two
+    (about 400 ns), and the two-thread rows depend on it (docs/performance.md)."""
+    if not os.path.exists(bench) or (os.cpu_count() or 1) < 2:
+        return None
+    try:
+        out = subprocess.run([bench, "--benchmark_filter=BM_CoreToCore", "--benchmark_format=json"],
+                             capture_output=True, text=True, check=True, timeout=60).stdout
+        return float(json.loads(out)["benchmarks"][0]["round_trip_ns"])
+    except (subprocess.SubprocessError, OSError, ValueError, KeyError, IndexError):
+        return None
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
@@ -87,6 +102,8 @@ def main():
     ap.add_argument("--steps", type=int, default=15000)
     ap.add_argument("--out", default=os.path.join(ROOT, "out", "compare"))
     ap.add_argument("--dempack", default=os.path.join(ROOT, "build", "dempack"))
+    ap.add_argument("--bench", default=os.path.join(ROOT, "build", "dempack_bench"),
+                    help="the benchmark binary, for the core-to-core latency recorded with each repeat")
     a = ap.parse_args()
     scenes = a.scenes.split(",")
     for s in scenes:
@@ -108,6 +125,7 @@ def main():
     t0 = time.time()
     total = a.repeats * len(scenes) * len(threads)
     done = 0
+    c2c = [core_to_core_ns(a.bench)]  # before the first repeat, then after each
     for r in range(a.repeats):
         for s in scenes:
             for t in threads:
@@ -119,6 +137,7 @@ def main():
                 done += 1
                 print(f"compare: [{done}/{total}] repeat {r + 1} {s} x{t}: LAMMPS {lt:.2f} s, dempack {dt:.2f} s "
                       f"({time.time() - t0:.0f} s elapsed)", file=sys.stderr)
+        c2c.append(core_to_core_ns(a.bench))
 
     rows = []
     for s in scenes:
@@ -137,15 +156,28 @@ def main():
         pass
     header = (f"Measured {time.strftime('%Y-%m-%d')} on {cpu or 'unknown CPU'} ({os.cpu_count()} cores, {machine}); "
               f"{a.steps} steps, median of {a.repeats} alternating repeats.")
+    known = [round(v) for v in c2c if v is not None]
+    if known:
+        header += (f" Core-to-core round trip (BM_CoreToCore) before the first repeat and after each: "
+                   f"{', '.join(str(v) for v in known)} ns.")
     lines = [header, "", "| scene | threads/ranks | LAMMPS loop (s) | dempack loop (s) | LAMMPS p-steps/s | dempack p-steps/s | dempack / LAMMPS |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['scene']} | {r['threads_or_ranks']} | {r['lammps_loop_s']:.2f} | {r['dempack_loop_s']:.2f} | "
                      f"{r['lammps_particle_steps_per_s']:.3g} | {r['dempack_particle_steps_per_s']:.3g} | {r['ratio']:.2f}x |")
+    gains = []
+    for sc in scenes:
+        if 1 in threads:
+            base = statistics.median(times[(sc, 1, "dempack")])
+            for t in threads:
+                if t > 1:
+                    gains.append(f"{sc} {base / statistics.median(times[(sc, t, 'dempack')]):.2f}x on {t}")
+    if gains:
+        lines += ["", "dempack's own gain over its one-thread loop: " + ", ".join(gains) + "."]
     md = "\n".join(lines) + "\n"
     print(md)
     open(os.path.join(a.out, "compare.md"), "w").write(md)
-    json.dump({"header": header, "rows": rows, "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()}},
+    json.dump({"header": header, "rows": rows, "core_to_core_round_trip_ns": c2c, "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()}},
               open(os.path.join(a.out, "compare.json"), "w"), indent=2)
     print(f"compare: wrote {a.out}/compare.md and compare.json", file=sys.stderr)
     shutil.rmtree(work, ignore_errors=True)
