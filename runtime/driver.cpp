@@ -341,11 +341,13 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   };
   // The last good state (guard stop): an in-memory copy of the full state at the start
   // of a stepping chunk, taken when at least kGoodEvery steps have passed since the last
-  // one (a copy costs about one step; chunks are at most a few hundred steps). Two are
-  // kept, because a guard stop in the first step of a chunk can reject the chunk's own
-  // starting positions; the newer one with a step count below the failing step is saved.
-  // A copy leaves out what it can restore at the stop: the radii (constant, taken from
-  // the simulation) and the wall elongations other than the few non-zero ones.
+  // one (a copy costs about one step; chunks are at most a few hundred steps). Only a
+  // state that passes the guard's checks already (Simulation::passes_guard) replaces the
+  // copy, so no later guard stop can reject it and one copy suffices (two were kept
+  // before, 64 B per particle). At a chunk start whose list is due for a rebuild the old
+  // copy stays until the next chunk. A copy leaves out what it can restore at the stop:
+  // the radii (constant, taken from the simulation) and the wall elongations other than
+  // the few non-zero ones.
   struct GoodState {
     bool valid = false;
     EngineState engine;  // r and wall_delta empty: see walls and full()
@@ -363,10 +365,11 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     }
   };
   constexpr std::int64_t kGoodEvery = 50;
-  GoodState good_new, good_old;
+  GoodState good_new;
   auto keep_good_state = [&] {
     if (good_new.valid && sim.steps() - good_new.engine.steps < kGoodEvery) return;
-    good_old = std::move(good_new);
+    if (!sim.passes_guard()) return;
+    good_new = GoodState{};  // freed before the new copy is made: one copy at a time
     good_new.valid = true;
     good_new.engine = sim.save_state();
     std::vector<double>().swap(good_new.engine.r);  // frees it (`= {}` would keep the capacity)
@@ -472,9 +475,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     // unchanged would replay the failure bit for bit) and describe the stop in
     // DIR/failure.json.
     const std::int64_t fail_step = failure_details.step >= 0 ? failure_details.step : sim.steps();
-    const GoodState* good = good_new.valid && good_new.engine.steps < fail_step   ? &good_new
-                            : good_old.valid && good_old.engine.steps < fail_step ? &good_old
-                                                                                  : nullptr;
+    const GoodState* good = good_new.valid && good_new.engine.steps < fail_step ? &good_new : nullptr;
     std::string saved;
     if (good) {
       try {

@@ -429,21 +429,10 @@ double Simulation::max_relative_overlap() const {
   return worst;
 }
 
-void Simulation::check_overlaps() {
-  // Bound: in the initial state an overlap deeper than the smaller radius (the smaller
-  // centre inside the larger disk) is refused as invalid input (VALIDATION 10). During
-  // the run, impacts legitimately go deep (SPEC 7), so the bound is the scene's
-  // run.max_overlap_fraction (default 1.9), still before two centres can pass each
-  // other. Coincident centres are always refused: the contact normal is undefined.
+std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() const {
   const ParticleStore& s = store_;
-  const double bound = steps_ == 0 ? 1.0 : scene_.max_overlap_fraction;
   // Deepest pair and deepest wall contact, as parallel reductions whose result does not
   // depend on the split: the larger ratio wins, ties go to the smaller ids.
-  struct Worst {
-    double ratio = 0.0;
-    std::int64_t a = -1, b = -1;  // pair ids, or (particle id, wall index)
-    std::size_t i = 0, j = 0;     // slots (j unused for walls)
-  };
   auto better = [](const Worst& x, const Worst& y) {
     if (x.ratio != y.ratio) return x.ratio > y.ratio ? x : y;
     return std::pair{x.a, x.b} <= std::pair{y.a, y.b} ? x : y;
@@ -479,6 +468,25 @@ void Simulation::check_overlaps() {
         },
         better);
   });
+  return {wp, ww};
+}
+
+bool Simulation::passes_guard() const {
+  if (!list_valid()) return false;  // a pair beyond the list could overlap unseen
+  const auto [wp, ww] = deepest_overlaps();
+  const double bound = guard_bound();
+  return !(ww.ratio > bound) && !(wp.ratio > bound) && wp.ratio < 2.0;
+}
+
+void Simulation::check_overlaps() {
+  // Bound: in the initial state an overlap deeper than the smaller radius (the smaller
+  // centre inside the larger disk) is refused as invalid input (VALIDATION 10). During
+  // the run, impacts legitimately go deep (SPEC 7), so the bound is the scene's
+  // run.max_overlap_fraction (default 1.9), still before two centres can pass each
+  // other. Coincident centres are always refused: the contact normal is undefined.
+  const ParticleStore& s = store_;
+  const double bound = guard_bound();
+  const auto [wp, ww] = deepest_overlaps();
   const double worst = wp.ratio, worst_wall = ww.ratio;
   const std::size_t wi = wp.i, wj = wp.j;
   const std::size_t wslot = ww.i;

@@ -120,6 +120,11 @@ class Simulation {
   // False once the displacements since the last build may have let a pair approach by
   // the skin: the next step rebuilds the list before it is used.
   bool list_valid() const { return !need_rebuild_; }
+  // True if the current state passes every check of the engine's guard (overlaps within
+  // the bound, no coincident centres, over a valid list), so that no later guard stop can
+  // reject it (the driver keeps such a state as its one last good copy). Changes nothing
+  // (not even the peak overlap); false whenever the list is due for a rebuild.
+  bool passes_guard() const;
   long long placement_attempts() const { return placement_attempts_; }
   std::size_t list_builds() const { return list_.builds; }
 
@@ -168,6 +173,15 @@ class Simulation {
   void update_parts();
   [[noreturn]] void fail_non_finite();
   void check_overlaps();
+  // Deepest pair and deepest wall contact, as parallel reductions whose result does not
+  // depend on the split: the larger ratio wins, ties go to the smaller ids.
+  struct Worst {
+    double ratio = 0.0;
+    std::int64_t a = -1, b = -1;  // pair ids, or (particle id, wall index)
+    std::size_t i = 0, j = 0;     // slots (j unused for walls)
+  };
+  std::pair<Worst, Worst> deepest_overlaps() const;
+  double guard_bound() const { return steps_ == 0 ? 1.0 : scene_.max_overlap_fraction; }
 
   SceneConfig scene_;
   EngineOptions opt_;

@@ -114,6 +114,7 @@ TEST_F(GuardState, GuardStopSavesALoadableLastGoodState) {
   for (std::size_t i = 0; i < o.x.size(); ++i)
     for (double v : {o.x[i], o.y[i], o.vx[i], o.vy[i], o.theta[i], o.omega[i]}) EXPECT_TRUE(std::isfinite(v)) << "particle " << i;
   EXPECT_LE(sim.max_relative_overlap(), sc.max_overlap_fraction);
+  EXPECT_TRUE(sim.passes_guard()) << "the driver keeps only a state that passes the guard";
   for (std::size_t i = 0; i < o.x.size(); ++i) {
     EXPECT_GT(o.x[i], 0.0);
     EXPECT_LT(o.x[i], sc.width);
@@ -138,6 +139,37 @@ TEST_F(GuardState, GuardStopSavesALoadableLastGoodState) {
   const auto f2 = nlohmann::json::parse(slurp(out_ / "failure.json"));
   EXPECT_EQ(f2["step"], f["step"]);
   EXPECT_EQ(f2["message"], f["message"]);
+}
+
+// passes_guard() says in advance what the guard will say: a state it accepts is never
+// the one the guard stops at, which is what lets the driver keep a single last good
+// copy. Over a list due for a rebuild it abstains (false): a pair beyond the list could
+// overlap unseen.
+TEST_F(GuardState, PassesGuardPredictsTheGuardStop) {
+  const SceneConfig sc = load_scene((tmp_ / "collision.toml").string());
+  Simulation sim(sc, EngineOptions{1, false});
+  int accepted = 0, rejected = 0;
+  std::int64_t stopped_at = -1;
+  for (int k = 0; k < 400 && stopped_at < 0; ++k) {
+    const bool valid = sim.list_valid();
+    const double peak = sim.peak_relative_overlap();
+    const bool pass = sim.passes_guard();
+    EXPECT_EQ(sim.peak_relative_overlap(), peak) << "passes_guard changes nothing";
+    if (!valid) EXPECT_FALSE(pass) << "no verdict over a list due for a rebuild";
+    else if (pass) ++accepted;
+    else ++rejected;
+    const std::int64_t at = sim.steps();
+    try {
+      sim.step();
+    } catch (const SimulationError& e) {
+      stopped_at = at;
+      EXPECT_EQ(e.details().kind, "pair_overlap");
+      EXPECT_FALSE(pass) << "the guard stopped at step " << at << ", whose state passes_guard accepted";
+    }
+  }
+  EXPECT_GT(stopped_at, 150) << "the disks meet after about 200 steps";
+  EXPECT_GT(accepted, 50);
+  EXPECT_GT(rejected + accepted, 100);
 }
 
 TEST_F(GuardState, UnstableTimeStepStopSavesAFiniteState) {
