@@ -14,6 +14,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <numbers>
 #include <stdexcept>
 
@@ -21,7 +22,7 @@ namespace dempack::analysis {
 namespace {
 
 constexpr double kPi = std::numbers::pi;
-constexpr std::size_t kNone = static_cast<std::size_t>(-1);
+constexpr std::uint32_t kNone = static_cast<std::uint32_t>(-1);
 
 class CellGrid {
  public:
@@ -49,20 +50,26 @@ class CellGrid {
     nx_ = static_cast<std::size_t>(sx * inv_side_) + 1;
     ny_ = static_cast<std::size_t>(sy * inv_side_) + 1;
 
+    // 32-bit cells and items (half the memory of a sample's grid): below 2^30 particles,
+    // the at most about 4n + 64 cells fit too.
+    if (c.n >= (std::size_t{1} << 30)) throw std::length_error("analysis: more than 2^30 - 1 particles");
     cell_.assign(c.n, kNone);
     start_.assign(nx_ * ny_ + 1, 0);
     for (std::size_t i = 0; i < c.n; ++i) {
       if (!finite(i)) continue;
       const std::size_t cx = std::min(static_cast<std::size_t>((c.x[i] - x0_) * inv_side_), nx_ - 1);
       const std::size_t cy = std::min(static_cast<std::size_t>((c.y[i] - y0_) * inv_side_), ny_ - 1);
-      cell_[i] = cy * nx_ + cx;
+      cell_[i] = static_cast<std::uint32_t>(cy * nx_ + cx);
       ++start_[cell_[i] + 1];
     }
     for (std::size_t k = 1; k < start_.size(); ++k) start_[k] += start_[k - 1];
     items_.resize(start_.back());
-    std::vector<std::size_t> fill(start_.begin(), start_.end() - 1);
+    // Each cell's start serves as its fill cursor (ending at the next cell's start), and
+    // is then shifted back: no second array of cursors.
     for (std::size_t i = 0; i < c.n; ++i)
-      if (cell_[i] != kNone) items_[fill[cell_[i]]++] = i;
+      if (cell_[i] != kNone) items_[start_[cell_[i]]++] = static_cast<std::uint32_t>(i);
+    for (std::size_t k = start_.size() - 1; k > 0; --k) start_[k] = start_[k - 1];
+    start_[0] = 0;
   }
 
   // Calls f(i, j) once for every unordered pair in the same or adjacent cells.
@@ -105,9 +112,9 @@ class CellGrid {
   const Config& c_;
   double x0_ = 0, y0_ = 0, inv_side_ = 1;
   std::size_t nx_ = 0, ny_ = 0;
-  std::vector<std::size_t> cell_;   // flat cell of each particle, kNone if not finite
-  std::vector<std::size_t> start_;  // cell k holds items_[start_[k] .. start_[k+1])
-  std::vector<std::size_t> items_;
+  std::vector<std::uint32_t> cell_;   // flat cell of each particle, kNone if not finite
+  std::vector<std::uint32_t> start_;  // cell k holds items_[start_[k] .. start_[k+1])
+  std::vector<std::uint32_t> items_;
 };
 
 double distance(const Config& c, std::size_t i, std::size_t j) {

@@ -351,7 +351,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   struct GoodState {
     bool valid = false;
     EngineState engine;  // r and wall_delta empty: see walls and full()
-    std::array<std::vector<std::pair<std::uint32_t, double>>, 4> walls;  // (index in id order, delta), non-zero bits only
+    Simulation::SparseWalls walls;  // (index in id order, delta), non-zero bits only
     double peak = 0, t_peak = 0;
     std::uint64_t frames = 0, samples = 0;
     EngineState full(const Simulation& s) const {
@@ -371,16 +371,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     if (!sim.passes_guard()) return;
     good_new = GoodState{};  // freed before the new copy is made: one copy at a time
     good_new.valid = true;
-    good_new.engine = sim.save_state();
-    std::vector<double>().swap(good_new.engine.r);  // frees it (`= {}` would keep the capacity)
-    for (std::size_t w = 0; w < 4; ++w) {
-      auto& dense = good_new.engine.wall_delta[w];
-      auto& sparse = good_new.walls[w];
-      sparse.clear();
-      for (std::size_t k = 0; k < dense.size(); ++k)
-        if (std::bit_cast<std::uint64_t>(dense[k]) != 0) sparse.emplace_back(static_cast<std::uint32_t>(k), dense[k]);
-      std::vector<double>().swap(dense);
-    }
+    good_new.engine = sim.save_state(&good_new.walls);  // compact: no radii, sparse walls
     good_new.peak = peak;
     good_new.t_peak = t_peak;
     good_new.frames = traj ? traj->frames_written() : 0;

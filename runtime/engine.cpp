@@ -1,6 +1,7 @@
 #include "runtime/engine.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstring>
 #include <numbers>
@@ -235,14 +236,17 @@ void Simulation::install_pair_history(const std::vector<HistoryEntryIds>& histor
                             ") has tangential history but is not in the rebuilt neighbour list (state and scene do not match)");
 }
 
-EngineState Simulation::save_state() const {
+EngineState Simulation::save_state(SparseWalls* walls) const {
   const ParticleStore& s = store_;
   EngineState st;
   st.steps = steps_;
   const std::size_t n = s.n;
-  for (auto* v : {&st.x, &st.y, &st.vx, &st.vy, &st.theta, &st.omega, &st.r, &st.x_ref, &st.y_ref, &st.wall_delta[0],
-                  &st.wall_delta[1], &st.wall_delta[2], &st.wall_delta[3]})
-    v->resize(n);
+  const bool full = walls == nullptr;
+  for (auto* v : {&st.x, &st.y, &st.vx, &st.vy, &st.theta, &st.omega, &st.x_ref, &st.y_ref}) v->resize(n);
+  if (full)
+    for (auto* v : {&st.r, &st.wall_delta[0], &st.wall_delta[1], &st.wall_delta[2], &st.wall_delta[3]}) v->resize(n);
+  else
+    for (auto& w : *walls) w.clear();
   for (std::size_t k = 0; k < n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
     st.x[k] = s.x[i];
@@ -251,13 +255,28 @@ EngineState Simulation::save_state() const {
     st.vy[k] = s.vy[i];
     st.theta[k] = s.theta[i];
     st.omega[k] = s.omega[i];
-    st.r[k] = s.r[i];
     st.x_ref[k] = s.x_ref[i];
     st.y_ref[k] = s.y_ref[i];
-    for (std::size_t w = 0; w < 4; ++w) st.wall_delta[w][k] = s.wall_delta[w][i];
+    if (full) {
+      st.r[k] = s.r[i];
+      for (std::size_t w = 0; w < 4; ++w) st.wall_delta[w][k] = s.wall_delta[w][i];
+    } else {
+      for (std::size_t w = 0; w < 4; ++w)
+        if (std::bit_cast<std::uint64_t>(s.wall_delta[w][i]) != 0)
+          (*walls)[w].emplace_back(static_cast<std::uint32_t>(k), s.wall_delta[w][i]);
+    }
   }
-  for (const auto& h : pair_history())
-    if (h.a < h.b) st.history.push_back({h.a, h.b, h.delta});
+  // Every non-zero pair elongation once, a < b, ascending: ids in order, and within a
+  // particle its partners by id (the full list's order).
+  for (std::size_t k = 0; k < n; ++k) {
+    const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
+    const auto e0 = static_cast<std::size_t>(list_.start[i]), e1 = e0 + static_cast<std::size_t>(list_.count[i]);
+    for (std::size_t e = e0; e < e1; ++e) {
+      const double d = list_.entry_delta(e);
+      const std::int64_t b = s.id[static_cast<std::size_t>(list_.j[e])];
+      if (d != 0.0 && s.id[i] < b) st.history.push_back({s.id[i], b, d});
+    }
+  }
   st.need_rebuild = need_rebuild_;
   st.force_resort = force_resort_;
   st.list_builds = list_.builds;

@@ -158,7 +158,11 @@ class Simulation {
   std::vector<HistoryEntry> pair_history() const;
 
   // The state that determines the future (see EngineState).
-  EngineState save_state() const;
+  // With `walls`, a compact copy (the driver's last good state): r and wall_delta are
+  // left empty, and the non-zero wall elongations go to walls[w] as (index in id order,
+  // delta), bit-exact. Without it, the full state (a checkpoint).
+  using SparseWalls = std::array<std::vector<std::pair<std::uint32_t, double>>, 4>;
+  EngineState save_state(SparseWalls* walls = nullptr) const;
   // Sets the elongation of every listed pair from `history` (keyed by ids, either
   // order); pairs not named get 0. Throws SimulationError if a named pair is not listed.
   void install_pair_history(const std::vector<HistoryEntryIds>& history);
