@@ -133,14 +133,26 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
     store_.inv_I[i] = 2.0 / (store_.m[i] * p.r * p.r);  // disk: I = m R^2 / 2
     rmax = std::max(rmax, p.r);
   }
-  double rmin = rmax;
-  for (const auto& p : init) rmin = std::min(rmin, p.r);
+  double rmin = rmax, sum_r = 0.0, sum_r2 = 0.0, sum_r3 = 0.0;
+  for (const auto& p : init) {
+    rmin = std::min(rmin, p.r);
+    sum_r += p.r;
+    sum_r2 += p.r * p.r;
+    sum_r3 += p.r * p.r * p.r;
+  }
   effects_ = resolve_effects(scene_);
   policy_.attraction = effects_.attraction;
   policy_.cutoff_factor = scene_.cutoff_factor;
-  // Automatic skin: measured best on the paper scenes (README, Performance): about one
-  // small radius for monosized beds, two smallest radii for wide size ranges.
-  policy_.skin = scene_.skin > 0.0 ? scene_.skin : std::min(0.5 * (rmin + rmax), 2.0 * rmin);
+  // Automatic skin: the area-weighted mean radius (sum r^3 / sum r^2), exactly R for a
+  // monosized bed, and at most twice the mean radius and four smallest radii (the lists
+  // of the smallest disks grow with (2 R_min + skin)^2). Measured on the paper scenes
+  // (docs/performance.md, "The skin"): R = 2 um beds run fastest at 2 um, and the 1-7 um
+  // beds at 3-4 um (their area-weighted mean is 3.65 um), where the previous rule (two
+  // smallest radii, 2 um) rebuilt the list every 9 steps in paper-poly-hard.
+  double auto_skin = rmin;
+  if (rmax > rmin && sum_r2 > 0.0)
+    auto_skin = std::min({sum_r3 / sum_r2, 2.0 * sum_r / static_cast<double>(init.size()), 4.0 * rmin});
+  policy_.skin = scene_.skin > 0.0 ? scene_.skin : auto_skin;
   policy_.width = scene_.width;
   policy_.height = scene_.height;
   policy_.r_max = rmax;

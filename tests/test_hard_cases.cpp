@@ -267,6 +267,7 @@ TEST(HardCases, SmallDiskUnderLargeOneOnFloor) {
     SceneConfig sc = box_scene(40 * kUm, 60 * kUm);
     sc.kn = kn;
     sc.dt = 1e-6;
+    sc.skin = 2 * kUm;  // the peak overlap is recorded at list builds: a 2 um skin rebuilds during the squeeze
     sc.effects.gravity = true;
     // Falling 2 um before touching: v = sqrt(2 g h) = 6.3 mm/s. Both contacts in series
     // (k_n / 2) against 196 kg: overlap per contact v sqrt(2 m / k_n) / 2 = 20% of R (soft).

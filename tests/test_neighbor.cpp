@@ -322,7 +322,8 @@ TEST(Neighbor, EngineRebuildsBeforeAnyPairIsMissed) {
   // displacements' bounding box) may keep a list beyond the classic max |d| <= skin/2, so
   // such steps are checked too and counted.
   std::size_t beyond_classic = 0;
-  for (int k = 0; k < 150; ++k) {
+  // Until the engine has rebuilt several times (the automatic skin sets how often).
+  for (int k = 0; k < 1200 && (k < 150 || pending < 6); ++k) {
     const ParticleStore& s = sim.store();
     double m2 = 0.0;
     for (std::size_t i = 0; i < s.n; ++i) {
@@ -346,7 +347,7 @@ TEST(Neighbor, EngineRebuildsBeforeAnyPairIsMissed) {
   RecordProperty("steps_kept_beyond_classic_rule", static_cast<int>(beyond_classic));
   EXPECT_GT(checked, 100u);
   EXPECT_GT(pending, 3u) << "the run should have needed several rebuilds";
-  EXPECT_LT(sim.list_builds(), 100u) << "the list should not be rebuilt every step";
+  EXPECT_LT(sim.list_builds(), static_cast<std::size_t>(sim.steps()) / 2) << "the list should not be rebuilt every step";
 }
 
 // Bit interleave written out: bit b of x goes to bit 2b, bit b of y to bit 2b+1.
