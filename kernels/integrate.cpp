@@ -28,15 +28,11 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   double maxd2 = 0.0, secd2 = 0.0;
   double dx0 = 1e300, dx1 = -1e300, dy0 = 1e300, dy1 = -1e300;
   bool bad = false;
-  PairSum next;  // the pair sums of particle i + 1, computed with those of i
   for (std::size_t i = begin; i < end; ++i) {
     const double r = s.r[i];
     double fx, fy, tq;
     if (p.pairs) {
-      PairSum ps;
-      if (((i - begin) & 1) != 0) ps = next;  // summed with the particle before
-      else if (i + 1 < end) sum_pairs_of2(*p.pairs, i, i + 1, ps, next);
-      else ps = sum_pairs_of(*p.pairs, i);
+      const PairSum ps = sum_pairs_of(*p.pairs, i);
       fx = ps.fx;
       fy = ps.fy;
       tq = E::rotation ? r * ps.ft : 0.0;

@@ -43,68 +43,32 @@ struct PairSum {
 // Sum of particle i's pair results, in partner-id order. The owner of a pair receives
 // +f, the partner -f (exact negation: Newton's third law to the bit); both receive the
 // same tangential component, whose torque is R ft on each (SPEC 3).
+//
+// In partner-id order a particle's list is first the pairs its partners own (partner id
+// below its own: -f, found through inc), then the pairs it owns (+f), which are
+// contiguous in pres from pair_start[i]: no index to load and no sign per entry
+// (x - y is x + (-y) to the bit, so the bits are those of a signed sum). This was 7%
+// faster than summing two particles side by side through inc on the monosized bed, and
+// 17% with the attraction's ~30 entries (docs/performance.md, session 6).
 inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) {
-  PairSum r;
-  const auto b = static_cast<std::size_t>(l.start[i]);
-  const auto e = b + static_cast<std::size_t>(l.count[i]);
-  for (std::size_t k = b; k < e; ++k) {
-    const std::int32_t c = l.inc[k];
-    const auto q = static_cast<std::size_t>(c >> 1);
-    // +1 for the owner, -1 for the partner: multiplying by -1 is an exact negation, and
-    // a branch here would be mispredicted about half the time.
-    const double sign = static_cast<double>(1 - 2 * (c & 1));
-    const double* res = l.pres.data() + 3 * q;
-    r.fx += sign * res[0];
-    r.fy += sign * res[1];
-    r.ft += res[2];
-  }
-  return r;
-}
-
-// sum_pairs_of for particles i and j at once, each in its own canonical order (the same
-// bits as two calls). Each sum is a serial chain of additions whose latency bounds the
-// finish pass once lists are long (the attraction's ~30 entries); walking the two lists
-// side by side keeps two independent chains in flight.
-inline void sum_pairs_of2(const NeighborList& l, std::size_t i, std::size_t j, PairSum& ri, PairSum& rj) {
-  const std::int32_t* inc = l.inc.data();
   const double* pres = l.pres.data();
-  auto ki = static_cast<std::size_t>(l.start[i]), kj = static_cast<std::size_t>(l.start[j]);
-  const std::size_t ei = ki + static_cast<std::size_t>(l.count[i]), ej = kj + static_cast<std::size_t>(l.count[j]);
-  double ax = 0, ay = 0, at = 0, bx = 0, by = 0, bt = 0;
-  for (; ki < ei && kj < ej; ++ki, ++kj) {
-    const std::int32_t ci = inc[ki], cj = inc[kj];
-    const double si = static_cast<double>(1 - 2 * (ci & 1)), sj = static_cast<double>(1 - 2 * (cj & 1));
-    const double* pa = pres + 3 * static_cast<std::size_t>(ci >> 1);
-    const double* pb = pres + 3 * static_cast<std::size_t>(cj >> 1);
-    ax += si * pa[0];
-    bx += sj * pb[0];
-    ay += si * pa[1];
-    by += sj * pb[1];
-    at += pa[2];
-    bt += pb[2];
+  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
+  const auto b = static_cast<std::size_t>(l.start[i]);
+  const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);  // end of the partner-owned entries
+  double fx = 0, fy = 0, ft = 0;
+  for (std::size_t k = b; k < e; ++k) {
+    const double* r = pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1);
+    fx -= r[0];
+    fy -= r[1];
+    ft += r[2];
   }
-  // The longer list's rest. These two loops repeat sum_pairs_of's body on purpose: one
-  // inline helper shared by all three (sums passed by reference, copied to locals) made
-  // the finish pass about 10% slower (0.95-0.98 s against 1.05-1.09 s, paper-mono-soft,
-  // 4 alternating runs, same hash).
-  for (; ki < ei; ++ki) {
-    const std::int32_t c = inc[ki];
-    const double sg = static_cast<double>(1 - 2 * (c & 1));
-    const double* pa = pres + 3 * static_cast<std::size_t>(c >> 1);
-    ax += sg * pa[0];
-    ay += sg * pa[1];
-    at += pa[2];
+  for (std::size_t q = q0; q < q1; ++q) {
+    const double* r = pres + 3 * q;
+    fx += r[0];
+    fy += r[1];
+    ft += r[2];
   }
-  for (; kj < ej; ++kj) {
-    const std::int32_t c = inc[kj];
-    const double sg = static_cast<double>(1 - 2 * (c & 1));
-    const double* pb = pres + 3 * static_cast<std::size_t>(c >> 1);
-    bx += sg * pb[0];
-    by += sg * pb[1];
-    bt += pb[2];
-  }
-  ri = PairSum{ax, ay, at};
-  rj = PairSum{bx, by, bt};
+  return PairSum{fx, fy, ft};
 }
 
 // Whole pair phase for tests and benchmarks: evaluate all pairs (SIMD or scalar), then
