@@ -1,6 +1,8 @@
 #include "runtime/store.hpp"
 
+#include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/partitioner.h>
 
 namespace dempack {
 
@@ -46,17 +48,20 @@ void ParticleStore::set_ghost() {
 
 void ParticleStore::refresh_records() {
   if (rec.size() < kRec * (n + 1)) rec.assign(kRec * (n + 1), 0.0);
-  for (std::size_t i = 0; i <= n; ++i) {
-    double* q = rec.data() + kRec * i;
-    q[kRecX] = x[i];
-    q[kRecY] = y[i];
-    q[kRecVx] = vx[i];
-    q[kRecVy] = vy[i];
-    q[kRecR] = r[i];
-    q[kRecOmega] = omega[i];
-    q[kRecM] = m[i];
-    q[kRecWall] = wall_flag(*this, i);
-  }
+  // Contiguous ranges, one per thread (a copy: the same for any split).
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n + 1, 1024), [&](const auto& range) {
+    for (std::size_t i = range.begin(); i < range.end(); ++i) {
+      double* q = rec.data() + kRec * i;
+      q[kRecX] = x[i];
+      q[kRecY] = y[i];
+      q[kRecVx] = vx[i];
+      q[kRecVy] = vy[i];
+      q[kRecR] = r[i];
+      q[kRecOmega] = omega[i];
+      q[kRecM] = m[i];
+      q[kRecWall] = wall_flag(*this, i);
+    }
+  }, tbb::static_partitioner());
 }
 
 void ParticleStore::permute(const std::vector<std::int32_t>& order) {
