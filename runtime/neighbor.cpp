@@ -13,6 +13,10 @@
 
 #include "kernels/simd.hpp"
 
+#if defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 namespace dempack {
 
 namespace {
@@ -38,8 +42,16 @@ struct ClassGrid {
   std::vector<std::int32_t> cell_start;  // nx*ny + 1
   std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot in a cell
   std::vector<double> ix, iy, ir;        // positions and radii of `items`, contiguous per cell
-  std::vector<std::int32_t> iid;         // ids of `items` (below 2^31: see rebuild_neighbors)
+  // (id, slot) of `items` as the candidate buffer stores them (std::pair<int32, int32>:
+  // the id in the low half), so that a listed candidate is copied whole (ids are below
+  // 2^31: see rebuild_neighbors).
+  std::vector<std::uint64_t> ikey;
 };
+
+static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8, "a candidate is stored as one 64-bit key");
+inline std::uint64_t candidate_key(std::int32_t id, std::int32_t slot) {
+  return static_cast<std::uint32_t>(id) | (static_cast<std::uint64_t>(static_cast<std::uint32_t>(slot)) << 32);
+}
 
 struct Search {
   int nclasses = 1;
@@ -135,14 +147,15 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
     g.ix.resize(m);
     g.iy.resize(m);
     g.ir.resize(m);
-    g.iid.resize(m);
+    g.ikey.resize(m);
     for (std::size_t k = 0; k < m; ++k) {
       const auto j = static_cast<std::size_t>(g.items[k]);
       g.ix[k] = s.x[j];
       g.iy[k] = s.y[j];
       g.ir[k] = s.r[j];
-      g.iid[k] = static_cast<std::int32_t>(s.id[j]);
+      g.ikey[k] = candidate_key(static_cast<std::int32_t>(s.id[j]), g.items[k]);
     }
+    std::vector<std::int32_t>().swap(g.items);  // the keys hold the slots
   }
   return se;
 }
@@ -160,7 +173,7 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
   const auto me = static_cast<std::int32_t>(s.id[i]);
   const double f = p.attraction ? p.cutoff_factor : 1.0;
   for (const ClassGrid& g : se.grids) {
-    if (g.items.empty()) continue;
+    if (g.ikey.empty()) continue;
     const double reach = pair_cut(p, ri + g.rmax);
     const double reach2 = reach * reach;
     const int cx0 = std::max(0, static_cast<int>(std::floor((xi - reach - g.x0) * g.inv_c)));
@@ -185,15 +198,42 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
       }
       const auto k0 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + a)]);
       const auto k1 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + b) + 1]);
-      if (out.size() < used + (k1 - k0)) out.resize(std::max(2 * out.size(), used + (k1 - k0) + 1024));
+      // Room for the row's candidates plus one vector's overhang (the SIMD path stores
+      // whole vectors).
+      if (out.size() < used + (k1 - k0) + 8) out.resize(std::max(2 * out.size(), used + (k1 - k0) + 1024));
       auto* dst = out.data();
       std::size_t w = used;
+#if defined(__AVX512F__)
+      // Eight candidates per vector, the row's tail masked: the same operations as the
+      // scalar test below (so the same decisions), and the listed keys compressed into
+      // place, one store per vector.
+      const __m512d vxi = _mm512_set1_pd(xi), vyi = _mm512_set1_pd(yi), vri = _mm512_set1_pd(ri);
+      const __m512d vf = _mm512_set1_pd(f), vskin = _mm512_set1_pd(p.skin);
+      const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
+      const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
+      for (std::size_t k = k0; k < k1; k += 8) {
+        const std::size_t left = k1 - k;
+        const __mmask8 m = left >= 8 ? static_cast<__mmask8>(0xFF) : static_cast<__mmask8>((1u << left) - 1u);
+        const __m512d dx = _mm512_sub_pd(_mm512_maskz_loadu_pd(m, g.ix.data() + k), vxi);
+        const __m512d dy = _mm512_sub_pd(_mm512_maskz_loadu_pd(m, g.iy.data() + k), vyi);
+        const __m512d c = _mm512_add_pd(_mm512_mul_pd(vf, _mm512_add_pd(vri, _mm512_maskz_loadu_pd(m, g.ir.data() + k))), vskin);
+        const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
+        const __m512i keys = _mm512_maskz_loadu_epi64(m, g.ikey.data() + k);
+        __mmask8 keep = _mm512_mask_cmp_pd_mask(m, d2, _mm512_mul_pd(c, c), _CMP_LT_OQ);
+        keep = _mm512_mask_cmpneq_epi64_mask(keep, _mm512_and_si512(keys, low), vme);
+        _mm512_storeu_si512(static_cast<void*>(dst + w), _mm512_maskz_compress_epi64(keep, keys));
+        w += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(keep)));
+      }
+#else
       for (std::size_t k = k0; k < k1; ++k) {
         const double dx = g.ix[k] - xi, dy = g.iy[k] - yi;
         const double c = f * (ri + g.ir[k]) + p.skin;
-        dst[w] = {g.iid[k], g.items[k]};
-        w += (dx * dx + dy * dy < c * c) & (g.iid[k] != me);
+        const std::uint64_t key = g.ikey[k];
+        const auto id = static_cast<std::int32_t>(static_cast<std::uint32_t>(key));
+        dst[w] = {id, static_cast<std::int32_t>(static_cast<std::uint32_t>(key >> 32))};
+        w += (dx * dx + dy * dy < c * c) & (id != me);
       }
+#endif
       used = w;
     }
   }
