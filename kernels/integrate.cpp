@@ -10,74 +10,96 @@ namespace {
 
 template <class E, bool Gravity, bool Background>
 Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end) {
+  // Everything the loop reads or writes through a local: the parameters by value and
+  // the arrays through restrict pointers (they never overlap). Otherwise each store
+  // through a double* may alias the parameters and the vectors' own pointers, and the
+  // compiler reloads them for every particle (the box size alone was 8% of the pass).
   const double dtk = p.dt_kick, dtd = p.dt_drift;
+  const double width = p.width, height = p.height, g = p.g, gamma_b = p.gamma_b;
+  const double bound = p.law.overlap_bound;
+  const LawParams law = p.law;
   // Enabled walls: signed-distance origin, sign, and the normal towards the wall.
-  struct WallDef { int axis; double origin, sign, nx, ny; };
+  struct WallDef { int axis; double origin, sign, nx, ny; double* delta; };
   WallDef defs[4];
   int nw = 0;
-  if (p.walls[kWallLeft]) defs[nw++] = {0, 0.0, 1.0, -1.0, 0.0};
-  if (p.walls[kWallRight]) defs[nw++] = {0, p.width, -1.0, 1.0, 0.0};
-  if (p.walls[kWallBottom]) defs[nw++] = {1, 0.0, 1.0, 0.0, -1.0};
-  if (p.walls[kWallTop]) defs[nw++] = {1, p.height, -1.0, 0.0, 1.0};
-  int wall_index[4];
-  {
-    int w = 0;
-    for (int k = 0; k < 4; ++k)
-      if (p.walls[k]) wall_index[w++] = k;
-  }
+  if (p.walls[kWallLeft]) defs[nw++] = {0, 0.0, 1.0, -1.0, 0.0, s.wall_delta[kWallLeft].data()};
+  if (p.walls[kWallRight]) defs[nw++] = {0, width, -1.0, 1.0, 0.0, s.wall_delta[kWallRight].data()};
+  if (p.walls[kWallBottom]) defs[nw++] = {1, 0.0, 1.0, 0.0, -1.0, s.wall_delta[kWallBottom].data()};
+  if (p.walls[kWallTop]) defs[nw++] = {1, height, -1.0, 0.0, 1.0, s.wall_delta[kWallTop].data()};
+  double* __restrict xs = s.x.data();
+  double* __restrict ys = s.y.data();
+  double* __restrict vxs = s.vx.data();
+  double* __restrict vys = s.vy.data();
+  double* __restrict oms = s.omega.data();
+  double* __restrict ths = s.theta.data();
+  double* __restrict recs = s.rec.data();
+  const double* __restrict rs = s.r.data();
+  const double* __restrict ms = s.m.data();
+  const double* __restrict inv_ms = s.inv_m.data();
+  const double* __restrict inv_Is = s.inv_I.data();
+  const double* __restrict xrs = s.x_ref.data();
+  const double* __restrict yrs = s.y_ref.data();
+  const double* __restrict fxs = s.fx.data();
+  const double* __restrict fys = s.fy.data();
+  const double* __restrict tqs = s.tq.data();
+  const bool pairs = p.pairs != nullptr;
+  const PairSumView view = pairs ? PairSumView(*p.pairs) : PairSumView();
   double maxd2 = 0.0, secd2 = 0.0;
   double dx0 = 1e300, dx1 = -1e300, dy0 = 1e300, dy1 = -1e300;
-  bool bad = false;
+  bool bad = false, wall_over = false;
   for (std::size_t i = begin; i < end; ++i) {
-    const double r = s.r[i];
+    const double r = rs[i];
     double fx, fy, tq;
-    if (p.pairs) {
-      const PairSum ps = sum_pairs_of(*p.pairs, i);
+    if (pairs) {
+      const PairSum ps = sum_pairs_of(view, i);
       fx = ps.fx;
       fy = ps.fy;
       tq = E::rotation ? r * ps.ft : 0.0;
     } else {
-      fx = s.fx[i];
-      fy = s.fy[i];
-      tq = s.tq[i];
+      fx = fxs[i];
+      fy = fys[i];
+      tq = tqs[i];
     }
-    const double rw = E::rotation ? r * s.omega[i] : 0.0;
-    double* rec = s.rec.data() + ParticleStore::kRec * i;  // the pair kernel's copy, and the wall flag
+    const double x0 = xs[i], y0 = ys[i], vx0 = vxs[i], vy0 = vys[i];
+    const double rw = E::rotation ? r * oms[i] : 0.0;
+    double* rec = recs + ParticleStore::kRec * i;  // the pair kernel's copy, and the wall flag
     // Most particles touch no wall: one test replaces the loop, which would only reset
     // their wall histories, and the record's flag says whether there is any to reset (so
     // that the four wall arrays are not written for every particle and step).
-    const bool near = s.x[i] < r || s.x[i] > p.width - r || s.y[i] < r || s.y[i] > p.height - r;
+    const bool near = x0 < r || x0 > width - r || y0 < r || y0 > height - r;
     if (!near && rec[ParticleStore::kRecWall] != 0.0) {
-      for (int w = 0; w < nw; ++w) s.wall_delta[static_cast<std::size_t>(wall_index[w])][i] = 0.0;
+      for (int w = 0; w < nw; ++w) defs[w].delta[i] = 0.0;
       rec[ParticleStore::kRecWall] = 0.0;
     }
-    for (int w = 0; near && w < nw; ++w) {
-      const WallDef& d = defs[w];
-      const double c = d.axis == 0 ? s.x[i] : s.y[i];
-      const double dist = (c - d.origin) * d.sign;
-      double& delta = s.wall_delta[static_cast<std::size_t>(wall_index[w])][i];
-      if (dist < r) {
-        const auto f = wall_force<E>(p.law, dist, d.nx, d.ny, r, s.vx[i], s.vy[i], rw, s.m[i], delta);
-        fx += f.fx;
-        fy += f.fy;
-        if constexpr (E::rotation) tq += r * f.ft;
-      } else {
-        delta = 0.0;
+    if (near) {
+      for (int w = 0; w < nw; ++w) {
+        const WallDef& d = defs[w];
+        const double c = d.axis == 0 ? x0 : y0;
+        const double dist = (c - d.origin) * d.sign;
+        double& delta = d.delta[i];
+        if (dist < r) {
+          const auto f = wall_force<E>(law, dist, d.nx, d.ny, r, vx0, vy0, rw, ms[i], delta);
+          fx += f.fx;
+          fy += f.fy;
+          if constexpr (E::rotation) tq += r * f.ft;
+        } else {
+          delta = 0.0;
+        }
       }
+      rec[ParticleStore::kRecWall] = ParticleStore::wall_flag(s, i);
     }
-    if (near) rec[ParticleStore::kRecWall] = ParticleStore::wall_flag(s, i);
     if constexpr (Background) {
-      fx -= p.gamma_b * s.vx[i];
-      fy -= p.gamma_b * s.vy[i];
+      fx -= gamma_b * vx0;
+      fy -= gamma_b * vy0;
     }
-    double ax = fx * s.inv_m[i], ay = fy * s.inv_m[i];
-    if constexpr (Gravity) ay -= p.g;
-    const double vx = s.vx[i] + ax * dtk, vy = s.vy[i] + ay * dtk;
-    s.vx[i] = vx;
-    s.vy[i] = vy;
-    const double x = s.x[i] + vx * dtd, y = s.y[i] + vy * dtd;
-    s.x[i] = x;
-    s.y[i] = y;
+    double ax = fx * inv_ms[i], ay = fy * inv_ms[i];
+    if constexpr (Gravity) ay -= g;
+    const double vx = vx0 + ax * dtk, vy = vy0 + ay * dtk;
+    vxs[i] = vx;
+    vys[i] = vy;
+    const double x = x0 + vx * dtd, y = y0 + vy * dtd;
+    xs[i] = x;
+    ys[i] = y;
     // Guard: flag a wall overlap beyond the bound at the *new* position, the one the
     // engine's check (runtime/engine.cpp) then examines: a disk flagged at its old
     // position could have bounced back within the bound unseen (a single disk never
@@ -85,23 +107,23 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     // Only a disk within r of a wall can overlap it at all, so one test (the same as
     // `near` above, at the new position) skips the loop for almost every disk: the loop
     // was a quarter of this pass.
-    const bool near_new = x < r || x > p.width - r || y < r || y > p.height - r;
+    const bool near_new = x < r || x > width - r || y < r || y > height - r;
     for (int w = 0; near_new && w < nw; ++w) {
       const WallDef& d = defs[w];
       const double dist = ((d.axis == 0 ? x : y) - d.origin) * d.sign;
-      if (r - dist > p.law.overlap_bound * r && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
+      wall_over |= r - dist > bound * r;
     }
     rec[ParticleStore::kRecX] = x;
     rec[ParticleStore::kRecY] = y;
     rec[ParticleStore::kRecVx] = vx;
     rec[ParticleStore::kRecVy] = vy;
     if constexpr (E::rotation) {
-      const double om = s.omega[i] + tq * s.inv_I[i] * dtk;
-      s.omega[i] = om;
-      s.theta[i] += om * dtd;
+      const double om = oms[i] + tq * inv_Is[i] * dtk;
+      oms[i] = om;
+      ths[i] += om * dtd;
       rec[ParticleStore::kRecOmega] = om;
     }
-    const double ddx = x - s.x_ref[i], ddy = y - s.y_ref[i];
+    const double ddx = x - xrs[i], ddy = y - yrs[i];
     const double d2 = ddx * ddx + ddy * ddy;
     bad |= !std::isfinite(d2) || !std::isfinite(vx) || !std::isfinite(vy);
     if (d2 > maxd2) {
@@ -115,6 +137,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     dy0 = ddy < dy0 ? ddy : dy0;
     dy1 = ddy > dy1 ? ddy : dy1;
   }
+  if (wall_over && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
   Motion m;
   m.bad = bad;
   m.max_d2 = maxd2;

@@ -50,8 +50,19 @@ struct PairSum {
 // (x - y is x + (-y) to the bit, so the bits are those of a signed sum). This was 7%
 // faster than summing two particles side by side through inc on the monosized bed, and
 // 17% with the attraction's ~30 entries (docs/performance.md, session 6).
-inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) {
-  const double* pres = l.pres.data();
+// The arrays sum_pairs_of reads, as plain pointers: the finish pass takes them once, so
+// that its stores cannot make the compiler reload them for every particle.
+struct PairSumView {
+  const double* pres = nullptr;
+  const std::int32_t *inc = nullptr, *start = nullptr, *count = nullptr, *pair_start = nullptr;
+  PairSumView() = default;
+  explicit PairSumView(const NeighborList& l)
+      : pres(l.pres.data()), inc(l.inc.data()), start(l.start.data()), count(l.count.data()),
+        pair_start(l.pair_start.data()) {}
+};
+
+inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
+  const double* pres = l.pres;
   const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
   const auto b = static_cast<std::size_t>(l.start[i]);
   const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);  // end of the partner-owned entries
@@ -70,6 +81,8 @@ inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) {
   }
   return PairSum{fx, fy, ft};
 }
+
+inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) { return sum_pairs_of(PairSumView(l), i); }
 
 // Whole pair phase for tests and benchmarks: evaluate all pairs (SIMD or scalar), then
 // write every particle's sums into s.fx, s.fy and s.tq.
