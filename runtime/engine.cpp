@@ -153,6 +153,7 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
   if (rmax > rmin && sum_r2 > 0.0)
     auto_skin = std::min({sum_r3 / sum_r2, 2.0 * sum_r / static_cast<double>(init.size()), 4.0 * rmin});
   policy_.skin = scene_.skin > 0.0 ? scene_.skin : auto_skin;
+  r_min_ = rmin;
   policy_.width = scene_.width;
   policy_.height = scene_.height;
   policy_.r_max = rmax;
@@ -503,7 +504,26 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
 }
 
 bool Simulation::passes_guard() const {
-  if (!list_valid()) return false;  // a pair beyond the list could overlap unseen
+  if (!list_valid()) {
+    // A pair beyond the list was more than R_i + R_j + skin apart at the build and has
+    // approached by at most the two largest displacements since: its overlap is at most
+    // that approach minus the skin. Within bound x R_min, the list's pairs decide.
+    const ParticleStore& s = store_;
+    double d1 = 0.0, d2 = 0.0;  // the two largest squared displacements
+    for (std::size_t i = 0; i < s.n; ++i) {
+      const double dx = s.x[i] - s.x_ref[i], dy = s.y[i] - s.y_ref[i];
+      const double q = dx * dx + dy * dy;
+      if (!std::isfinite(q)) return false;
+      if (q > d1) {
+        d2 = d1;
+        d1 = q;
+      } else if (q > d2) {
+        d2 = q;
+      }
+    }
+    const double approach = std::sqrt(d1) + std::sqrt(d2);
+    if (!(approach - policy_.skin <= guard_bound() * r_min_)) return false;
+  }
   const auto [wp, ww] = deepest_overlaps();
   const double bound = guard_bound();
   return !(ww.ratio > bound) && !(wp.ratio > bound) && wp.ratio < 2.0;

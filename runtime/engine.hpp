@@ -14,6 +14,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <stdexcept>
 #include <string>
@@ -121,9 +122,10 @@ class Simulation {
   // the skin: the next step rebuilds the list before it is used.
   bool list_valid() const { return !need_rebuild_; }
   // True if the current state passes every check of the engine's guard (overlaps within
-  // the bound, no coincident centres, over a valid list), so that no later guard stop can
-  // reject it (the driver keeps such a state as its one last good copy). Changes nothing
-  // (not even the peak overlap); false whenever the list is due for a rebuild.
+  // the bound, no coincident centres), so that no later guard stop can reject it (the
+  // driver keeps such a state as its one last good copy). Changes nothing (not even the
+  // peak overlap). With the list due for a rebuild it still decides when no pair beyond
+  // the list can have come within the bound, and says false otherwise.
   bool passes_guard() const;
   long long placement_attempts() const { return placement_attempts_; }
   std::size_t list_builds() const { return list_.builds; }
@@ -206,6 +208,7 @@ class Simulation {
   std::size_t builds_since_sort_ = 0;
   long long placement_attempts_ = 0;
   double peak_overlap_ = 0.0;
+  double r_min_ = 0.0;
   std::atomic<bool> deep_overlap_{false};  // set by the kernels: some overlap beyond the guard's bound
   PhaseTimes times_;
   // The particle ranges of the threads (update_parts), for the list of build parts_built_.

@@ -143,21 +143,21 @@ TEST_F(GuardState, GuardStopSavesALoadableLastGoodState) {
 
 // passes_guard() says in advance what the guard will say: a state it accepts is never
 // the one the guard stops at, which is what lets the driver keep a single last good
-// copy. Over a list due for a rebuild it abstains (false): a pair beyond the list could
-// overlap unseen.
+// copy. Over a list due for a rebuild it decides only when no pair beyond the list can
+// have come within the bound.
 TEST_F(GuardState, PassesGuardPredictsTheGuardStop) {
   const SceneConfig sc = load_scene((tmp_ / "collision.toml").string());
   Simulation sim(sc, EngineOptions{1, false});
-  int accepted = 0, rejected = 0;
+  int accepted = 0, rejected = 0, over_stale = 0;
   std::int64_t stopped_at = -1;
   for (int k = 0; k < 400 && stopped_at < 0; ++k) {
     const bool valid = sim.list_valid();
     const double peak = sim.peak_relative_overlap();
     const bool pass = sim.passes_guard();
     EXPECT_EQ(sim.peak_relative_overlap(), peak) << "passes_guard changes nothing";
-    if (!valid) EXPECT_FALSE(pass) << "no verdict over a list due for a rebuild";
-    else if (pass) ++accepted;
+    if (pass) ++accepted;
     else ++rejected;
+    if (!valid) ++over_stale;
     const std::int64_t at = sim.steps();
     try {
       sim.step();
@@ -170,6 +170,7 @@ TEST_F(GuardState, PassesGuardPredictsTheGuardStop) {
   EXPECT_GT(stopped_at, 150) << "the disks meet after about 200 steps";
   EXPECT_GT(accepted, 50);
   EXPECT_GT(rejected + accepted, 100);
+  EXPECT_GT(over_stale, 0) << "some verdicts were given over a list due for a rebuild";
 }
 
 TEST_F(GuardState, UnstableTimeStepStopSavesAFiniteState) {
