@@ -4,9 +4,11 @@
 The paper's monosized soft scene (scenes/paper-mono-soft.toml) with N disks in a box
 widened at the paper's aspect (300 x 500 um for 5000 disks, both sides x sqrt(N/5000)),
 so the fill stays the same. Each N runs twice, for a short and a longer duration, and
-the cost is the *difference* of the two runs' CPU time (user + system, from the child's
-rusage) over the extra particle-steps: placement, set-up and output cancel out, and CPU
-time, unlike wall time, is not inflated when other work shares the machine. Peak memory
+the cost is the *difference* of the two runs' stepping-loop time (the engine's own phase
+timers in summary.json: pair, neighbour, sort, integrate) over the extra particle-steps.
+Placement, set-up and output are outside the loop timers, and the difference also
+removes the first steps' warm-up. (The child's CPU time was used before: at N = 5000
+the window's 45 ms drowned in the run-to-run variation of placement.) Peak memory
 is the child's maximum resident set size; the engine's own share (particle storage,
 neighbour list, rebuild buffers: summary.json engine_memory_bytes) is given beside it.
 
@@ -48,7 +50,8 @@ def run_once(binary, n, ms, threads, workdir):
         sys.exit(f"scale: run N={n}, {ms} ms failed:\n{err}")
     with open(summary_path) as fh:
         s = json.load(fh)
-    return {"cpu_s": ru.ru_utime + ru.ru_stime, "maxrss_bytes": ru.ru_maxrss * 1024, "steps": s["steps"],
+    loop = sum(s["phase_times_s"][k] for k in ("pair", "neighbor", "sort", "integrate"))
+    return {"cpu_s": ru.ru_utime + ru.ru_stime, "loop_s": loop, "maxrss_bytes": ru.ru_maxrss * 1024, "steps": s["steps"],
             "entries": s["neighbor"]["entries"], "wall_s": s["wall_time_s"],
             "engine_bytes": s.get("engine_memory_bytes")}
 
@@ -79,26 +82,26 @@ def main():
                 short = run_once(a.binary, n, a.short_ms, a.threads, work)
                 long_ = run_once(a.binary, n, a.long_ms, a.threads, work)
                 extra = (long_["steps"] - short["steps"]) * n
-                costs.append((long_["cpu_s"] - short["cpu_s"]) / extra)
+                costs.append((long_["loop_s"] - short["loop_s"]) / extra)
                 rss.append(long_["maxrss_bytes"])
                 eng.append(long_["engine_bytes"] or 0)
-                print(f"scale: N = {n}, repeat {rep + 1}/{a.repeats}: {costs[-1] * 1e9:.1f} ns CPU per particle-step, "
+                print(f"scale: N = {n}, repeat {rep + 1}/{a.repeats}: {costs[-1] * 1e9:.1f} ns per particle-step, "
                       f"peak RSS {rss[-1] / 2**20:.1f} MiB", file=sys.stderr)
-            rows.append({"n": n, "cpu_ns_per_particle_step": statistics.median(costs) * 1e9,
+            rows.append({"n": n, "loop_ns_per_particle_step": statistics.median(costs) * 1e9,
                          "all_ns": [c * 1e9 for c in costs], "peak_rss_bytes": max(rss),
                          "rss_bytes_per_particle": max(rss) / n, "engine_bytes_per_particle": max(eng) / n,
                          "threads": a.threads})
-    base = rows[0]["cpu_ns_per_particle_step"]
+    base = rows[0]["loop_ns_per_particle_step"]
     # Memory per particle without the process's fixed part (code, libraries, HDF5): the
     # slope of peak RSS between the two largest N.
     slope = None
     if len(rows) >= 2 and rows[-1]["n"] != rows[-2]["n"]:
         slope = (rows[-1]["peak_rss_bytes"] - rows[-2]["peak_rss_bytes"]) / (rows[-1]["n"] - rows[-2]["n"])
-    lines = ["| N | CPU ns per particle-step (median) | relative to N = %d | peak RSS (MiB) | RSS / N (bytes) "
+    lines = ["| N | loop ns per particle-step (median) | relative to N = %d | peak RSS (MiB) | RSS / N (bytes) "
              "| engine / N (bytes) |" % rows[0]["n"],
              "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['n']} | {r['cpu_ns_per_particle_step']:.1f} | {r['cpu_ns_per_particle_step'] / base:.2f}x | "
+        lines.append(f"| {r['n']} | {r['loop_ns_per_particle_step']:.1f} | {r['loop_ns_per_particle_step'] / base:.2f}x | "
                      f"{r['peak_rss_bytes'] / 2**20:.1f} | {r['rss_bytes_per_particle']:.0f} | "
                      f"{r['engine_bytes_per_particle']:.0f} |")
     if slope is not None:
