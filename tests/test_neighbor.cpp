@@ -626,5 +626,37 @@ TEST(Records, MatchTheArraysAndFlagEveryWallHistory) {
   EXPECT_GE(flagged, wall_contacts);
 }
 
+// The automatic skin (runtime/engine.cpp): exactly R for a monosized bed; otherwise the
+// area-weighted mean radius sum R^3 / sum R^2, at most twice the mean radius and four
+// smallest radii. A scene's own skin wins.
+TEST(Neighbor, AutomaticSkinFollowsTheSizeDistribution) {
+  {
+    const SceneConfig mono = load_scene(kScenes + "paper-mono-soft.toml", {"particles.count=300"});
+    const Simulation sim(mono, EngineOptions{1, false});
+    EXPECT_EQ(sim.skin(), 2 * kUm) << "monosized: exactly R";
+  }
+  {
+    const SceneConfig poly = dense_scene({"particles.count=600"});
+    const Simulation sim(poly, EngineOptions{1, false});
+    const ParticleStore& s = sim.store();
+    double r1 = 0, r2 = 0, r3 = 0, rmin = s.r[0];
+    for (std::size_t i = 0; i < s.n; ++i) {
+      r1 += s.r[i];
+      r2 += s.r[i] * s.r[i];
+      r3 += s.r[i] * s.r[i] * s.r[i];
+      rmin = std::min(rmin, s.r[i]);
+    }
+    const double expected = std::min({r3 / r2, 2.0 * r1 / static_cast<double>(s.n), 4.0 * rmin});
+    EXPECT_NEAR(sim.skin(), expected, 1e-12 * expected);
+    EXPECT_GT(sim.skin(), 2.5 * kUm) << "the 1-7 um disks: well above two smallest radii";
+    EXPECT_LE(sim.skin(), 4.0 * rmin);
+  }
+  {
+    const SceneConfig fixed = dense_scene({"particles.count=600", "neighbor.skin=1.5 um"});
+    const Simulation sim(fixed, EngineOptions{1, false});
+    EXPECT_EQ(sim.skin(), 1.5 * kUm);
+  }
+}
+
 }  // namespace
 }  // namespace dempack
