@@ -280,7 +280,7 @@ trajectory_interval = "0 ms"
 observables_interval = "0 s"
 [neighbor]
 skin = "0.5 um"
-sort_every = 4
+sort_every = 3
 [analysis]
 inner_margin = "10 um"
 )",
@@ -324,7 +324,7 @@ inner_margin = "10 um"
   EXPECT_EQ(cfg.trajectory_interval, 0.0);
   EXPECT_EQ(cfg.observables_interval, 0.0);
   EXPECT_EQ(cfg.skin, 0.5e-6);
-  EXPECT_EQ(cfg.sort_every, 4);
+  EXPECT_EQ(cfg.sort_every, 3);
   EXPECT_EQ(cfg.inner_margin, 10e-6);
 }
 
