@@ -344,8 +344,9 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   // one (a copy costs about one step; chunks are at most a few hundred steps). Only a
   // state that passes the guard's checks already (Simulation::passes_guard) replaces the
   // copy, so no later guard stop can reject it and one copy suffices (two were kept
-  // before, 64 B per particle). At a chunk start whose list is due for a rebuild the old
-  // copy stays until the next chunk. A copy leaves out what it can restore at the stop:
+  // before, 64 B per particle). Where passes_guard cannot decide (a pair beyond a list
+  // due for a rebuild may have come within the bound), the old copy stays until the next
+  // chunk. A copy leaves out what it can restore at the stop:
   // the radii (constant, taken from the simulation) and the wall elongations other than
   // the few non-zero ones.
   struct GoodState {
@@ -365,17 +366,17 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     }
   };
   constexpr std::int64_t kGoodEvery = 50;
-  GoodState good_new;
+  GoodState good_copy;
   auto keep_good_state = [&] {
-    if (good_new.valid && sim.steps() - good_new.engine.steps < kGoodEvery) return;
+    if (good_copy.valid && sim.steps() - good_copy.engine.steps < kGoodEvery) return;
     if (!sim.passes_guard()) return;
-    good_new = GoodState{};  // freed before the new copy is made: one copy at a time
-    good_new.valid = true;
-    good_new.engine = sim.save_state(&good_new.walls);  // compact: no radii, sparse walls
-    good_new.peak = peak;
-    good_new.t_peak = t_peak;
-    good_new.frames = traj ? traj->frames_written() : 0;
-    good_new.samples = traj ? samples : 0;
+    good_copy = GoodState{};  // freed before the new copy is made: one copy at a time
+    good_copy.valid = true;
+    good_copy.engine = sim.save_state(&good_copy.walls);  // compact: no radii, sparse walls
+    good_copy.peak = peak;
+    good_copy.t_peak = t_peak;
+    good_copy.frames = traj ? traj->frames_written() : 0;
+    good_copy.samples = traj ? samples : 0;
   };
   SimulationError::Details failure_details;
   const bool periodic = opt.checkpoint_every > 0;
@@ -466,7 +467,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     // unchanged would replay the failure bit for bit) and describe the stop in
     // DIR/failure.json.
     const std::int64_t fail_step = failure_details.step >= 0 ? failure_details.step : sim.steps();
-    const GoodState* good = good_new.valid && good_new.engine.steps < fail_step ? &good_new : nullptr;
+    const GoodState* good = good_copy.valid && good_copy.engine.steps < fail_step ? &good_copy : nullptr;
     std::string saved;
     if (good) {
       try {
