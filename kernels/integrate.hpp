@@ -31,6 +31,9 @@ struct StepParams {
   double dt_kick = 0, dt_drift = 0;
   // Set (never cleared) when a wall overlap exceeds law.overlap_bound x the radius.
   std::atomic<bool>* wall_overlap_flag = nullptr;
+  // Tests only: advance every particle with the scalar loop, the reference that the
+  // AVX-512 blocks of 8 particles must match bit for bit.
+  bool scalar = false;
 };
 
 struct FinishKey {

@@ -74,7 +74,7 @@ void evaluate_pair_forces(ParticleStore& s, NeighborList& list, const LawParams&
   const bool rot = key.friction && key.rotation;
   for (auto* v : {&s.fx, &s.fy, &s.tq}) v->assign(s.n + 1, 0.0);
   for (std::size_t i = 0; i < s.n; ++i) {
-    const PairSum f = sum_pairs_of(list, i);
+    const PairSum f = scalar ? sum_pairs_of_scalar(PairSumView(list), i) : sum_pairs_of(list, i);
     s.fx[i] = f.fx;
     s.fy[i] = f.fy;
     s.tq[i] = rot ? s.r[i] * f.ft : 0.0;

@@ -12,6 +12,9 @@
 #pragma once
 
 #include <cstddef>
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 
 #include "kernels/force_law.hpp"
 #include "runtime/neighbor.hpp"
@@ -61,11 +64,12 @@ struct PairSumView {
         pair_start(l.pair_start.data()) {}
 };
 
-inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
+// The plain loop: the reference the vector path below must match bit for bit (tests).
+inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
   const double* pres = l.pres;
   const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
   const auto b = static_cast<std::size_t>(l.start[i]);
-  const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);  // end of the partner-owned entries
+  const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);
   double fx = 0, fy = 0, ft = 0;
   for (std::size_t k = b; k < e; ++k) {
     const double* r = pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1);
@@ -82,10 +86,36 @@ inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
   return PairSum{fx, fy, ft};
 }
 
+// The same sum with the three components side by side in one vector (fx, fy, ft, and an
+// unused lane): one lane-wise addition per entry, each lane the scalar loop's operation,
+// so the same bits. A partner-owned entry adds (-fx, -fy, +ft), its sign bits flipped.
+// Each load also reads the double after the entry's three (the next pair's, or the
+// slot of slack at the end of pres) into the unused lane. 12% off the finish pass of
+// paper-mono-soft (docs/performance.md, session 7).
+inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
+#if defined(__AVX2__)
+  const double* pres = l.pres;
+  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
+  const auto b = static_cast<std::size_t>(l.start[i]);
+  const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);  // end of the partner-owned entries
+  const auto sign = static_cast<long long>(0x8000000000000000ull);
+  const __m256d flip = _mm256_castsi256_pd(_mm256_set_epi64x(0, 0, sign, sign));
+  __m256d acc = _mm256_setzero_pd();
+  for (std::size_t k = b; k < e; ++k)
+    acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1)), flip));
+  for (std::size_t q = q0; q < q1; ++q) acc = _mm256_add_pd(acc, _mm256_loadu_pd(pres + 3 * q));
+  alignas(32) double out[4];
+  _mm256_store_pd(out, acc);
+  return PairSum{out[0], out[1], out[2]};
+#else
+  return sum_pairs_of_scalar(l, i);
+#endif
+}
+
 inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) { return sum_pairs_of(PairSumView(l), i); }
 
 // Whole pair phase for tests and benchmarks: evaluate all pairs (SIMD or scalar), then
-// write every particle's sums into s.fx, s.fy and s.tq.
+// write every particle's sums into s.fx, s.fy and s.tq (scalar: with the plain loop).
 void evaluate_pair_forces(ParticleStore& s, NeighborList& list, const LawParams& p, const PairKernelKey& key,
                           bool scalar = false);
 

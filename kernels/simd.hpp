@@ -45,9 +45,8 @@ inline Vd select(const Md& m, const Vd& a, const Vd& b) { return xsimd::select(m
 // vectors: out[f] lane l = rec[8 idx[l] + f]. Eight aligned loads and a three-stage
 // 8 x 8 transpose (8 unpacks, 16 128-bit shuffles), where gathering the same fields
 // would take 8 gathers of 8 scattered elements.
-inline void load_transpose8(const double* rec, const std::int32_t* idx, Vd out[8]) {
-  __m512d r[8];
-  for (int l = 0; l < 8; ++l) r[l] = _mm512_load_pd(rec + 8 * static_cast<std::ptrdiff_t>(idx[l]));
+// The 8 x 8 transpose itself: out[f] lane l = r[l] lane f (its own inverse).
+inline void transpose8(const __m512d r[8], __m512d out[8]) {
   // a[2k] = (r[2k].f, r[2k+1].f) for even f, a[2k+1] for odd f, per 128-bit chunk.
   __m512d a[8];
   for (int k = 0; k < 4; ++k) {
@@ -59,11 +58,26 @@ inline void load_transpose8(const double* rec, const std::int32_t* idx, Vd out[8
     const __m512d b1 = _mm512_shuffle_f64x2(a[odd], a[2 + odd], 0xDD);
     const __m512d b2 = _mm512_shuffle_f64x2(a[4 + odd], a[6 + odd], 0x88);
     const __m512d b3 = _mm512_shuffle_f64x2(a[4 + odd], a[6 + odd], 0xDD);
-    out[0 + odd] = Vd(_mm512_shuffle_f64x2(b0, b2, 0x88));
-    out[4 + odd] = Vd(_mm512_shuffle_f64x2(b0, b2, 0xDD));
-    out[2 + odd] = Vd(_mm512_shuffle_f64x2(b1, b3, 0x88));
-    out[6 + odd] = Vd(_mm512_shuffle_f64x2(b1, b3, 0xDD));
+    out[0 + odd] = _mm512_shuffle_f64x2(b0, b2, 0x88);
+    out[4 + odd] = _mm512_shuffle_f64x2(b0, b2, 0xDD);
+    out[2 + odd] = _mm512_shuffle_f64x2(b1, b3, 0x88);
+    out[6 + odd] = _mm512_shuffle_f64x2(b1, b3, 0xDD);
   }
+}
+
+inline void load_transpose8(const double* rec, const std::int32_t* idx, Vd out[8]) {
+  __m512d r[8], t[8];
+  for (int l = 0; l < 8; ++l) r[l] = _mm512_load_pd(rec + 8 * static_cast<std::ptrdiff_t>(idx[l]));
+  transpose8(r, t);
+  for (int f = 0; f < 8; ++f) out[f] = Vd(t[f]);
+}
+
+// The inverse: 8 field vectors written as the 8 consecutive records at rec (64-byte
+// aligned), record l = lanes l of f[0..8), one full cache line each.
+inline void transpose_store8(double* rec, const __m512d f[8]) {
+  __m512d r[8];
+  transpose8(f, r);
+  for (int l = 0; l < 8; ++l) _mm512_store_pd(rec + 8 * l, r[l]);
 }
 #endif
 

@@ -160,8 +160,8 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
 
   pair_key_ = {effects_.damping, effects_.friction, effects_.rotation && effects_.friction, effects_.attraction};
   pair_fn_ = kernels::select_pair_kernel(pair_key_);
-  finish_fn_ = kernels::select_finish_kernel(
-      {effects_.damping, effects_.friction, effects_.rotation, effects_.gravity, effects_.background});
+  finish_key_ = {effects_.damping, effects_.friction, effects_.rotation, effects_.gravity, effects_.background};
+  finish_fn_ = kernels::select_finish_kernel(finish_key_);
   step_params_.law = law_params(scene_);
   step_params_.width = scene_.width;
   step_params_.height = scene_.height;

@@ -113,6 +113,9 @@ class Simulation {
   const NeighborList& neighbors() const { return list_; }
   const ResolvedEffects& effects() const { return effects_; }
   const kernels::PairKernelKey& pair_key() const { return pair_key_; }
+  const kernels::FinishKey& finish_key() const { return finish_key_; }
+  // The finish kernel's parameters as the next step would use them (dt_kick aside).
+  const kernels::StepParams& step_params() const { return step_params_; }
   const PhaseTimes& phase_times() const { return times_; }
   double skin() const { return policy_.skin; }
   int threads() const { return threads_; }
@@ -198,6 +201,7 @@ class Simulation {
   ListPolicy policy_;
   ResolvedEffects effects_;
   kernels::PairKernelKey pair_key_;
+  kernels::FinishKey finish_key_;
   kernels::PairKernelFn pair_fn_ = nullptr;
   kernels::FinishFn finish_fn_ = nullptr;
   kernels::StepParams step_params_;

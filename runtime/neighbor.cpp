@@ -457,7 +457,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   list.pi.resize(npad);
   list.pj.resize(npad);
   list.delta.resize(npad);
-  list.pres.resize(3 * npad);  // results: written by every evaluation before they are read
+  list.pres.resize(3 * npad + 1);  // results: written by every evaluation before they are read
+  list.pres[3 * npad] = 0.0;       // slack: the finish pass's 4-wide loads read one double past a pair
   for (std::size_t q = npairs; q < npad; ++q) {  // padding lanes: the ghost, no history
     list.pi[q] = static_cast<std::int32_t>(n);
     list.pj[q] = 0;

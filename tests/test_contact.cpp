@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -17,6 +18,7 @@
 #include <vector>
 
 #include "kernels/force_law.hpp"
+#include "kernels/integrate.hpp"
 #include "kernels/pair_kernel.hpp"
 #include "runtime/check.hpp"
 #include "runtime/engine.hpp"
@@ -621,6 +623,93 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
     EXPECT_LE(std::fabs(sy), bound + n * kU * ay);
     EXPECT_GT(ax, 0.0);
   }
+}
+
+// The finish pass advances blocks of 8 particles in AVX-512 lanes and the rest with the
+// scalar loop (kernels/integrate.cpp); the blocks must give the loop's bits. 13 x 12
+// disks (4 left over for the loop) whose outer rows and columns press into the four
+// walls, the left column moving away from its wall (its elongations are reset once it
+// has left), with every effect on: pair sums, wall contacts with friction, gravity,
+// background friction, rotation. Both paths advance copies of the same state for 60
+// steps, each with its own pair evaluation, and must agree on every array and record,
+// the wall histories and the motion that drives the rebuild rule.
+TEST(ContactFinish, SimdBlocksMatchScalarLoopBitForBit) {
+  SceneConfig sc = newton_scene();
+  sc.gravity = 9.81;
+  std::mt19937_64 rng(777);
+  std::uniform_real_distribution<double> U(0.0, 1.0);
+  std::vector<ParticleInit> ps;
+  const double pitch = 3.7e-6, edge = 1.7e-6;  // first row/column centres 1.7 um from the walls
+  for (int iy = 0; iy < 12; ++iy)
+    for (int ix = 0; ix < 13; ++ix) {
+      ParticleInit p;
+      p.r = 1.5e-6 + 0.8e-6 * U(rng);
+      p.x = edge + pitch * ix;
+      p.y = edge + pitch * iy;
+      p.vx = ix == 0 ? 0.3 : 0.02 * (U(rng) - 0.5);
+      p.vy = 0.02 * (U(rng) - 0.5);
+      p.omega = 4e3 * (U(rng) - 0.5);
+      ps.push_back(p);
+    }
+  sc.width = 2 * edge + 12 * pitch;
+  sc.height = 2 * edge + 11 * pitch;
+  set_particles(sc, ps);
+  Simulation sim(sc, sc.explicit_particles, one_thread());
+  sim.run_steps(5);  // wall and pair histories
+  const auto fin = kernels::select_finish_kernel(sim.finish_key());
+  const auto pair = kernels::select_pair_kernel(sim.pair_key());
+  ASSERT_TRUE(sim.finish_key().friction && sim.finish_key().rotation && sim.finish_key().gravity &&
+              sim.finish_key().background);
+  struct Copy {
+    ParticleStore s;
+    NeighborList l;
+    std::atomic<bool> over{false};
+    kernels::StepParams p;
+  };
+  Copy a{sim.store(), sim.neighbors()}, b{sim.store(), sim.neighbors()};
+  for (Copy* c : {&a, &b}) {
+    c->p = sim.step_params();
+    c->p.pairs = &c->l;
+    c->p.wall_overlap_flag = &c->over;
+    c->p.dt_kick = sc.dt;
+  }
+  a.p.scalar = true;
+  const std::size_t n = a.s.n;
+  ASSERT_EQ(n % 8, 4u);
+  auto same = [](const auto& u, const auto& v) {
+    return u.size() == v.size() && std::memcmp(u.data(), v.data(), u.size() * sizeof(u[0])) == 0;
+  };
+  int near = 0, reset = 0;
+  for (int step = 0; step < 60; ++step) {
+    for (std::size_t i = 0; i < n; ++i) {
+      const ParticleStore& s = a.s;
+      const bool at_wall = s.x[i] < s.r[i] || s.x[i] > sc.width - s.r[i] || s.y[i] < s.r[i] || s.y[i] > sc.height - s.r[i];
+      near += at_wall;
+      reset += !at_wall && s.rec[ParticleStore::kRec * i + ParticleStore::kRecWall] != 0.0;
+    }
+    pair(a.s, a.l, a.p.law, 0, a.l.pair_batches());
+    pair(b.s, b.l, b.p.law, 0, b.l.pair_batches());
+    const kernels::Motion ma = fin(a.s, a.p, 0, n), mb = fin(b.s, b.p, 0, n);
+    ASSERT_TRUE(same(a.s.x, b.s.x) && same(a.s.y, b.s.y)) << "step " << step;
+    ASSERT_TRUE(same(a.s.vx, b.s.vx) && same(a.s.vy, b.s.vy)) << "step " << step;
+    ASSERT_TRUE(same(a.s.omega, b.s.omega) && same(a.s.theta, b.s.theta)) << "step " << step;
+    ASSERT_TRUE(same(a.s.rec, b.s.rec)) << "step " << step;
+    for (int w = 0; w < 4; ++w) ASSERT_TRUE(same(a.s.wall_delta[w], b.s.wall_delta[w])) << "step " << step << " wall " << w;
+    ASSERT_TRUE(same(a.l.delta, b.l.delta)) << "step " << step;
+    EXPECT_TRUE(same_bits(ma.max_d2, mb.max_d2) && same_bits(ma.second_d2, mb.second_d2)) << "step " << step;
+    EXPECT_TRUE(same_bits(ma.dx_min, mb.dx_min) && same_bits(ma.dx_max, mb.dx_max)) << "step " << step;
+    EXPECT_TRUE(same_bits(ma.dy_min, mb.dy_min) && same_bits(ma.dy_max, mb.dy_max)) << "step " << step;
+    EXPECT_EQ(ma.bad, mb.bad);
+    EXPECT_EQ(a.over.load(), b.over.load());
+  }
+  // The test covers what it claims: contacts at the walls, and elongations reset for
+  // disks that left them.
+  EXPECT_GT(near, 60 * 15);
+  EXPECT_GT(reset, 0);
+  double wall_hist = 0.0;
+  for (int w = 0; w < 4; ++w)
+    for (double d : a.s.wall_delta[w]) wall_hist += std::fabs(d);
+  EXPECT_GT(wall_hist, 0.0);
 }
 
 // The engine's own step keeps the mirror histories identical over a longer run (with
