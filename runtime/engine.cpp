@@ -280,15 +280,13 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
     }
   }
   // Every non-zero pair elongation once, a < b, ascending: ids in order, and within a
-  // particle its partners by id (the full list's order).
+  // particle its partners by id. These are the pairs each particle owns (partner id
+  // above its own), which the pair list holds in that order.
   for (std::size_t k = 0; k < n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
-    const auto e0 = static_cast<std::size_t>(list_.start[i]), e1 = e0 + static_cast<std::size_t>(list_.count[i]);
-    for (std::size_t e = e0; e < e1; ++e) {
-      const double d = list_.entry_delta(e);
-      const std::int64_t b = s.id[static_cast<std::size_t>(list_.j[e])];
-      if (d != 0.0 && s.id[i] < b) st.history.push_back({s.id[i], b, d});
-    }
+    const auto q0 = static_cast<std::size_t>(list_.pair_start[i]), q1 = static_cast<std::size_t>(list_.pair_start[i + 1]);
+    for (std::size_t q = q0; q < q1; ++q)
+      if (list_.delta[q] != 0.0) st.history.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
   }
   st.need_rebuild = need_rebuild_;
   st.force_resort = force_resort_;
@@ -471,19 +469,77 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
   };
   Worst wp, ww;
   arena_->execute([&] {
+    const std::size_t np = list_.pairs();
+    auto pair_at = [&](std::size_t q) {
+      const auto i = static_cast<std::size_t>(list_.pi[q]), j = static_cast<std::size_t>(list_.pj[q]);
+      const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
+      const double d = std::sqrt(dx * dx + dy * dy);
+      const double ratio = d == 0.0 ? 2.0 : (s.r[i] + s.r[j] - d) / std::min(s.r[i], s.r[j]);
+      return Worst{ratio, s.id[i], s.id[j], i, j};
+    };
+#if defined(__AVX512F__)
+    // Eight pairs at a time from the records (the arrays' values, so the same ratios);
+    // each lane keeps its best pair, and an exact tie with a lane's best goes through
+    // `better` (the ids decide), so the result is the scalar loop's.
+    constexpr std::size_t W = simd::W;
     wp = tbb::parallel_reduce(
-        tbb::blocked_range<std::size_t>(0, list_.pairs(), 4096), Worst{},
+        tbb::blocked_range<std::size_t>(0, (np + W - 1) / W, 512), Worst{},
+        [&](const auto& r, Worst acc) {
+          const double* rec = s.rec.data();
+          __m512d best = _mm512_setzero_pd();
+          __m512i best_q = _mm512_set1_epi64(-1);  // -1: no pair yet (acc's default)
+          for (std::size_t bt = r.begin(); bt != r.end(); ++bt) {
+            const std::size_t k = bt * W;
+            const auto live = static_cast<__mmask8>(np - k >= W ? 0xFFu : (1u << (np - k)) - 1u);
+            simd::Vd a[8], c[8];
+            simd::load_transpose8(rec, list_.pi.data() + k, a);
+            simd::load_transpose8(rec, list_.pj.data() + k, c);
+            const __m512d dx = _mm512_sub_pd(c[ParticleStore::kRecX], a[ParticleStore::kRecX]);
+            const __m512d dy = _mm512_sub_pd(c[ParticleStore::kRecY], a[ParticleStore::kRecY]);
+            const __m512d ri = a[ParticleStore::kRecR], rj = c[ParticleStore::kRecR];
+            const __m512d d = _mm512_sqrt_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)));
+            __m512d ratio = _mm512_div_pd(_mm512_sub_pd(_mm512_add_pd(ri, rj), d), _mm512_min_pd(ri, rj));
+            ratio = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(d, _mm512_setzero_pd(), _CMP_EQ_OQ), ratio, _mm512_set1_pd(2.0));
+            const __m512i q = _mm512_add_epi64(_mm512_set1_epi64(static_cast<long long>(k)),
+                                               _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7));
+            const __mmask8 gt = _mm512_mask_cmp_pd_mask(live, ratio, best, _CMP_GT_OQ);
+            const __mmask8 tie = _mm512_mask_cmp_pd_mask(live, ratio, best, _CMP_EQ_OQ) &
+                                 _mm512_cmpneq_epi64_mask(best_q, _mm512_set1_epi64(-1));
+            best = _mm512_mask_blend_pd(gt, best, ratio);
+            best_q = _mm512_mask_blend_epi64(gt, best_q, q);
+            if (tie) {
+              alignas(64) std::int64_t bq[8];
+              _mm512_store_si512(bq, best_q);
+              for (unsigned t = tie; t != 0; t &= t - 1) {
+                const auto l = static_cast<std::size_t>(__builtin_ctz(t));
+                const Worst w = better(pair_at(static_cast<std::size_t>(bq[l])), pair_at(k + l));
+                bq[l] = static_cast<std::int64_t>(w.i == static_cast<std::size_t>(list_.pi[k + l]) &&
+                                                          w.j == static_cast<std::size_t>(list_.pj[k + l])
+                                                      ? k + l
+                                                      : static_cast<std::size_t>(bq[l]));
+              }
+              best_q = _mm512_load_si512(bq);
+            }
+          }
+          alignas(64) std::int64_t bq[8];
+          _mm512_store_si512(bq, best_q);
+          for (std::size_t l = 0; l < W; ++l)
+            if (bq[l] >= 0) acc = better(acc, pair_at(static_cast<std::size_t>(bq[l])));
+          return acc;
+        },
+        better);
+#else
+    wp = tbb::parallel_reduce(
+        tbb::blocked_range<std::size_t>(0, np, 4096), Worst{},
         [&](const auto& r, Worst acc) {
           for (std::size_t q = r.begin(); q != r.end(); ++q) {
-            const auto i = static_cast<std::size_t>(list_.pi[q]), j = static_cast<std::size_t>(list_.pj[q]);
-            const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
-            const double d = std::sqrt(dx * dx + dy * dy);
-            const double ratio = d == 0.0 ? 2.0 : (s.r[i] + s.r[j] - d) / std::min(s.r[i], s.r[j]);
-            if (ratio >= acc.ratio) acc = better(acc, Worst{ratio, s.id[i], s.id[j], i, j});
+            const Worst w = pair_at(q);
+            if (w.ratio >= acc.ratio) acc = better(acc, w);
           }
           return acc;
         },
         better);
+#endif
     ww = tbb::parallel_reduce(
         tbb::blocked_range<std::size_t>(0, s.n, 4096), Worst{},
         [&](const auto& r, Worst acc) {

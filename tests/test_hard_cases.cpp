@@ -764,5 +764,34 @@ TEST(HardCases, NearCoincidentCentresAreRefusedNamingBoth) {
   }
 }
 
+// Ten pairs overlapping by exactly the same ratio (binary-exact coordinates: every pair's
+// offset is 2^-20 m, its radii 2^-19 m, so 150% of R, beyond the initial 100% bound). The
+// guard names the deepest pair, and among equals the smallest ids: here particles 0 and
+// 1, placed as the ninth pair of ten from the left: in the storage's (Morton) order the
+// vectorized scan meets it in the same lane as the first pair, an exact tie.
+TEST(HardCases, EqualOverlapsNameTheSmallestIds) {
+  SceneConfig sc = box_scene(400 * kUm, 100 * kUm);
+  const double r = std::ldexp(1.0, -19), off = std::ldexp(1.0, -20), pitch = std::ldexp(1.0, -15);
+  std::vector<ParticleInit> ps(20);
+  // Pair k sits at x = (k + 1) pitch; its ids are 2 slot(k) and 2 slot(k) + 1, where
+  // slot(k) puts ids 0 and 1 on the pair at k = 8.
+  const int slot[10] = {9, 8, 5, 4, 2, 1, 6, 3, 0, 7};
+  for (int k = 0; k < 10; ++k) {
+    const double x = (k + 1) * pitch, y = 32 * std::ldexp(1.0, -20);
+    ps[static_cast<std::size_t>(2 * slot[k])] = ParticleInit{x, y, r, 0, 0, 0, 0};
+    ps[static_cast<std::size_t>(2 * slot[k] + 1)] = ParticleInit{x + off, y, r, 0, 0, 0, 0};
+  }
+  ASSERT_EQ(slot[8], 0);
+  set_particles(sc, ps);
+  try {
+    Simulation sim(sc, sc.explicit_particles, one_thread());
+    FAIL() << "overlaps of 150% of R were accepted";
+  } catch (const SimulationError& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("particles 0 and 1 "), std::string::npos) << msg;
+    EXPECT_NE(msg.find("150% of the smaller radius"), std::string::npos) << msg;
+  }
+}
+
 }  // namespace
 }  // namespace dempack
