@@ -625,6 +625,77 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
   }
 }
 
+// Contacts only: the SIMD kernel skips the law for a batch whose 8 pairs are all apart,
+// and must still write the law's results, signed zeros included (their signs follow dx
+// and dy), and reset the elongations. A dense half (contacts) and a sparse half (disks
+// 6 um apart, listed through a 3 um skin, never touching) give both kinds of batches;
+// the sparse disks move in all directions, so every sign pattern of (dx, dy) occurs.
+TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
+  for (const bool friction : {true, false}) {
+    SceneConfig sc = newton_scene();
+    sc.effects.attraction = false;
+    sc.epsilon_min = 0.0;
+    sc.effects.friction = friction;
+    sc.effects.normal_damping = friction;  // one set with everything, one with nothing
+    sc.skin = 3e-6;
+    std::mt19937_64 rng(99);
+    std::uniform_real_distribution<double> U(0.0, 1.0);
+    std::vector<ParticleInit> ps;
+    for (int iy = 0; iy < 12; ++iy)
+      for (int ix = 0; ix < 16; ++ix) {
+        ParticleInit p;
+        p.r = 1.5e-6 + 0.8e-6 * U(rng);
+        const double pitch = ix < 8 ? 3.7e-6 : 6.0e-6;
+        p.x = ix < 8 ? 4e-6 + pitch * ix : 4e-6 + 3.7e-6 * 8 + pitch * (ix - 8);
+        p.y = 4e-6 + (ix < 8 ? 3.7e-6 : 6.0e-6) * iy;
+        p.vx = 0.02 * (U(rng) - 0.5);
+        p.vy = 0.02 * (U(rng) - 0.5);
+        p.omega = 4e3 * (U(rng) - 0.5);
+        ps.push_back(p);
+      }
+    sc.width = 90e-6;
+    sc.height = 80e-6;
+    set_particles(sc, ps);
+    Simulation sim(sc, sc.explicit_particles, one_thread());
+    sim.run_steps(20);
+    const auto key = sim.pair_key();
+    ASSERT_FALSE(key.attraction);
+    ASSERT_EQ(key.friction, friction);
+    const kernels::LawParams p = law_params(sc);
+    auto run_kernel = [&](bool scalar) {
+      ParticleStore st = sim.store();
+      NeighborList l = sim.neighbors();
+      kernels::evaluate_pair_forces(st, l, p, key, scalar);
+      return std::pair{std::move(st), std::move(l)};
+    };
+    const auto [ss, ls] = run_kernel(true);
+    const auto [sv, lv] = run_kernel(false);
+    const NeighborList& l0 = sim.neighbors();
+    const ParticleStore& s0 = sim.store();
+    int apart = 0, mixed = 0, negative_zero = 0;
+    for (std::size_t b = 0; b < l0.pair_batches(); ++b) {
+      bool all_apart = true;
+      for (std::size_t q = b * simd::W; q < (b + 1) * simd::W; ++q) {
+        const auto i = static_cast<std::size_t>(l0.pi[q]), j = static_cast<std::size_t>(l0.pj[q]);
+        if (q >= l0.pairs()) continue;
+        all_apart &= std::hypot(s0.x[j] - s0.x[i], s0.y[j] - s0.y[i]) > 1.001 * (s0.r[i] + s0.r[j]);
+      }
+      (all_apart ? apart : mixed) += 1;
+    }
+    for (std::size_t q = 0; q < l0.pairs(); ++q) {
+      ASSERT_TRUE(same_bits(ls.pfx(q), lv.pfx(q)) && same_bits(ls.pfy(q), lv.pfy(q)) && same_bits(ls.pft(q), lv.pft(q)))
+          << "pair " << q << (friction ? " (all contact effects)" : " (no damping, no friction)") << ": " << ls.pfx(q) << " " << lv.pfx(q) << " " << ls.pfy(q) << " " << lv.pfy(q) << " " << ls.pft(q) << " " << lv.pft(q);
+      ASSERT_TRUE(same_bits(ls.delta[q], lv.delta[q])) << "pair " << q;
+      negative_zero += std::signbit(lv.pfx(q)) && lv.pfx(q) == 0.0;
+    }
+    for (std::size_t i = 0; i < ss.n; ++i)
+      ASSERT_TRUE(same_bits(ss.fx[i], sv.fx[i]) && same_bits(ss.fy[i], sv.fy[i]) && same_bits(ss.tq[i], sv.tq[i])) << i;
+    EXPECT_GT(apart, 10) << "batches of pairs all apart";
+    EXPECT_GT(mixed, 10) << "batches with contacts";
+    EXPECT_GT(negative_zero, 0) << "the -0 results must occur";
+  }
+}
+
 // The finish pass advances blocks of 8 particles in AVX-512 lanes and the rest with the
 // scalar loop (kernels/integrate.cpp); the blocks must give the loop's bits. 13 x 12
 // disks (4 left over for the loop) whose outer rows and columns press into the four
