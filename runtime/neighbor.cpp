@@ -245,18 +245,28 @@ inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, s
   return dx * dx + dy * dy < c * c;
 }
 
-// Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct).
-// - up to 12: insertion sort, the common contacts-only lists;
+// Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct), and
+// returns how many ids are below `me` (the partners that own the pair).
+// - up to 16 with AVX-512: the ids in one vector, an item's rank the popcount of one
+//   compare (below);
+// - up to 12 otherwise: insertion sort, the common contacts-only lists;
 // - up to 96 (the attraction's lists of about 30): each item's rank is the number of
 //   smaller ids, counted without branches over a contiguous copy of the ids (the compiler
 //   vectorizes the count), and the item goes straight to its place. Insertion sort's
 //   mispredicted exits made the sort twice the candidate scan with the attraction on.
 // - beyond: std::sort.
-inline void sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e) {
+inline std::int32_t count_below(const std::pair<std::int32_t, std::int32_t>* b, std::ptrdiff_t n, std::int32_t me) {
+  std::int32_t c = 0;  // a short run: counted, no branches
+  for (std::ptrdiff_t k = 0; k < n; ++k) c += b[k].first < me;
+  return c;
+}
+
+inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
+                               std::int32_t me) {
   const std::ptrdiff_t n = e - b;
   if (n > 96) {
     std::sort(b, e);
-    return;
+    return count_below(b, n, me);
   }
 #if defined(__AVX512F__)
   if (n <= 16) {
@@ -277,7 +287,7 @@ inline void sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::
       tmp[__builtin_popcount(static_cast<unsigned>(less))] = b[k];
     }
     std::copy(tmp, tmp + n, b);
-    return;
+    return __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi32_mask(valid, ids, _mm512_set1_epi32(me))));
   }
 #endif
   if (n > 12) {
@@ -291,7 +301,7 @@ inline void sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::
       tmp[rank] = b[k];
     }
     std::copy(tmp, tmp + n, b);
-    return;
+    return count_below(b, n, me);
   }
   for (auto* it = b + 1; it < e; ++it) {
     auto v = *it;
@@ -302,6 +312,7 @@ inline void sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::
     }
     *h = v;
   }
+  return count_below(b, n, me);
 }
 
 }  // namespace
@@ -427,10 +438,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       collect_partners(se, s, p, i, out.items, used);
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
-      sort_by_id(it, it + c);
-      const auto me = static_cast<std::int32_t>(s.id[i]);
-      std::int32_t owned_from = 0;  // partners with a smaller id (a short run: counted, no branches)
-      for (std::int32_t e = 0; e < c; ++e) owned_from += it[e].first < me;
+      // Sorted by id; the partners with a smaller id own their pairs.
+      const std::int32_t owned_from = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]));
       out.offs[i - i0] = static_cast<std::int32_t>(first);
       out.owns[i - i0] = owned_from;
       list.count[i] = c;
