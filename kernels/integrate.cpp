@@ -11,159 +11,6 @@ namespace dempack::kernels {
 
 namespace {
 
-#if defined(__AVX512F__)
-// The finish pass over whole blocks of 8 particles from `begin`, one particle per lane;
-// sets i0 to the first particle it did not advance. Each particle's pair sums stay
-// scalar (their order is canonical), and so do its wall contacts (walls) and the wall
-// guard (over_wall), which only a particle within r of a wall needs. The rest is the
-// scalar loop's arithmetic lane by lane, the same operations in the same order, so the
-// same bits.
-template <class E, bool Gravity, bool Background, class Walls, class OverWall>
-Motion simd_blocks(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end, std::size_t& i0,
-                   Walls& walls, OverWall& over_wall, bool& wall_over) {
-  const __m512d dtk = _mm512_set1_pd(p.dt_kick), dtd = _mm512_set1_pd(p.dt_drift);
-  const __m512d width = _mm512_set1_pd(p.width), height = _mm512_set1_pd(p.height);
-  const __m512d g = _mm512_set1_pd(p.g), gamma_b = _mm512_set1_pd(p.gamma_b);
-  const __m512d zero = _mm512_setzero_pd();
-  double* __restrict xs = s.x.data();
-  double* __restrict ys = s.y.data();
-  double* __restrict vxs = s.vx.data();
-  double* __restrict vys = s.vy.data();
-  double* __restrict oms = s.omega.data();
-  double* __restrict ths = s.theta.data();
-  double* __restrict recs = s.rec.data();
-  const double* __restrict rs = s.r.data();
-  const double* __restrict ms = s.m.data();
-  const double* __restrict inv_ms = s.inv_m.data();
-  const double* __restrict inv_Is = s.inv_I.data();
-  const double* __restrict xrs = s.x_ref.data();
-  const double* __restrict yrs = s.y_ref.data();
-  const double* __restrict fxs = s.fx.data();
-  const double* __restrict fys = s.fy.data();
-  const double* __restrict tqs = s.tq.data();
-  const bool pairs = p.pairs != nullptr;
-  const PairSumView view = pairs ? PairSumView(*p.pairs) : PairSumView();
-  constexpr auto K = static_cast<long long>(ParticleStore::kRec);
-  const __m512i stride = _mm512_setr_epi64(0, K, 2 * K, 3 * K, 4 * K, 5 * K, 6 * K, 7 * K);
-  __m512d m1 = zero, m2 = zero;
-  __m512d bx0 = _mm512_set1_pd(1e300), bx1 = _mm512_set1_pd(-1e300), by0 = bx0, by1 = bx1;
-  __mmask8 bad = 0;
-  std::size_t i = begin;
-  for (; i + 8 <= end; i += 8) {
-    alignas(64) double sfx[8], sfy[8], stq[8];
-    const __m512d r = _mm512_loadu_pd(rs + i);
-    if (pairs) {
-      for (std::size_t l = 0; l < 8; ++l) {
-        const PairSum ps = sum_pairs_of(view, i + l);
-        sfx[l] = ps.fx;
-        sfy[l] = ps.fy;
-        stq[l] = ps.ft;
-      }
-      _mm512_store_pd(stq, E::rotation ? _mm512_mul_pd(r, _mm512_load_pd(stq)) : zero);
-    } else {
-      _mm512_store_pd(sfx, _mm512_loadu_pd(fxs + i));
-      _mm512_store_pd(sfy, _mm512_loadu_pd(fys + i));
-      _mm512_store_pd(stq, _mm512_loadu_pd(tqs + i));
-    }
-    const __m512d x0 = _mm512_loadu_pd(xs + i), y0 = _mm512_loadu_pd(ys + i);
-    const __m512d vx0 = _mm512_loadu_pd(vxs + i), vy0 = _mm512_loadu_pd(vys + i);
-    const __m512d wr = _mm512_sub_pd(width, r), hr = _mm512_sub_pd(height, r);
-    const __mmask8 near = _mm512_cmp_pd_mask(x0, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(x0, wr, _CMP_GT_OQ) |
-                          _mm512_cmp_pd_mask(y0, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(y0, hr, _CMP_GT_OQ);
-    const __m512d flag = _mm512_i64gather_pd(stride, recs + ParticleStore::kRec * i + ParticleStore::kRecWall, 8);
-    const auto todo = static_cast<unsigned>(near | _mm512_cmp_pd_mask(flag, zero, _CMP_NEQ_UQ));
-    for (unsigned t = todo; t != 0; t &= t - 1) {
-      const auto l = static_cast<std::size_t>(__builtin_ctz(t));
-      const std::size_t k = i + l;
-      const double rk = rs[k];
-      const double rw = E::rotation ? rk * oms[k] : 0.0;
-      walls(k, ((near >> l) & 1u) != 0, rk, xs[k], ys[k], vxs[k], vys[k], rw, sfx[l], sfy[l], stq[l]);
-    }
-    __m512d fx = _mm512_load_pd(sfx), fy = _mm512_load_pd(sfy);
-    if constexpr (Background) {
-      fx = _mm512_sub_pd(fx, _mm512_mul_pd(gamma_b, vx0));
-      fy = _mm512_sub_pd(fy, _mm512_mul_pd(gamma_b, vy0));
-    }
-    const __m512d im = _mm512_loadu_pd(inv_ms + i);
-    const __m512d ax = _mm512_mul_pd(fx, im);
-    __m512d ay = _mm512_mul_pd(fy, im);
-    if constexpr (Gravity) ay = _mm512_sub_pd(ay, g);
-    const __m512d vx = _mm512_add_pd(vx0, _mm512_mul_pd(ax, dtk)), vy = _mm512_add_pd(vy0, _mm512_mul_pd(ay, dtk));
-    _mm512_storeu_pd(vxs + i, vx);
-    _mm512_storeu_pd(vys + i, vy);
-    const __m512d x = _mm512_add_pd(x0, _mm512_mul_pd(vx, dtd)), y = _mm512_add_pd(y0, _mm512_mul_pd(vy, dtd));
-    _mm512_storeu_pd(xs + i, x);
-    _mm512_storeu_pd(ys + i, y);
-    const auto near_new =
-        static_cast<unsigned>(_mm512_cmp_pd_mask(x, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(x, wr, _CMP_GT_OQ) |
-                              _mm512_cmp_pd_mask(y, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(y, hr, _CMP_GT_OQ));
-    if (near_new) {
-      alignas(64) double lx[8], ly[8];
-      _mm512_store_pd(lx, x);
-      _mm512_store_pd(ly, y);
-      for (unsigned t = near_new; t != 0; t &= t - 1) {
-        const auto l = static_cast<std::size_t>(__builtin_ctz(t));
-        wall_over |= over_wall(rs[i + l], lx[l], ly[l]);
-      }
-    }
-    // The 8 records, whole: the new x, y, v and omega, and the fields they already hold
-    // (R, m, the wall flag, which walls() may just have changed).
-    __m512d f[8];
-    f[ParticleStore::kRecX] = x;
-    f[ParticleStore::kRecY] = y;
-    f[ParticleStore::kRecVx] = vx;
-    f[ParticleStore::kRecVy] = vy;
-    f[ParticleStore::kRecR] = r;
-    f[ParticleStore::kRecM] = _mm512_loadu_pd(ms + i);
-    f[ParticleStore::kRecWall] =
-        todo ? _mm512_i64gather_pd(stride, recs + ParticleStore::kRec * i + ParticleStore::kRecWall, 8) : flag;
-    if constexpr (E::rotation) {
-      const __m512d tq = _mm512_load_pd(stq);
-      const __m512d om = _mm512_add_pd(_mm512_loadu_pd(oms + i), _mm512_mul_pd(_mm512_mul_pd(tq, _mm512_loadu_pd(inv_Is + i)), dtk));
-      _mm512_storeu_pd(oms + i, om);
-      _mm512_storeu_pd(ths + i, _mm512_add_pd(_mm512_loadu_pd(ths + i), _mm512_mul_pd(om, dtd)));
-      f[ParticleStore::kRecOmega] = om;
-    } else {
-      f[ParticleStore::kRecOmega] = _mm512_loadu_pd(oms + i);
-    }
-    simd::transpose_store8(recs + ParticleStore::kRec * i, f);
-    const __m512d ddx = _mm512_sub_pd(x, _mm512_loadu_pd(xrs + i)), ddy = _mm512_sub_pd(y, _mm512_loadu_pd(yrs + i));
-    const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy));
-    // Not finite: NaN or an infinity (fpclass categories 0x01, 0x80, 0x08, 0x10).
-    bad |= _mm512_fpclass_pd_mask(d2, 0x99) | _mm512_fpclass_pd_mask(vx, 0x99) | _mm512_fpclass_pd_mask(vy, 0x99);
-    // Per lane, the two largest |d|^2 and the box, as the scalar loop keeps them.
-    const __mmask8 gt1 = _mm512_cmp_pd_mask(d2, m1, _CMP_GT_OQ), gt2 = _mm512_cmp_pd_mask(d2, m2, _CMP_GT_OQ);
-    m2 = _mm512_mask_blend_pd(gt1, _mm512_mask_blend_pd(gt2, m2, d2), m1);
-    m1 = _mm512_mask_blend_pd(gt1, m1, d2);
-    bx0 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddx, bx0, _CMP_LT_OQ), bx0, ddx);
-    bx1 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddx, bx1, _CMP_GT_OQ), bx1, ddx);
-    by0 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddy, by0, _CMP_LT_OQ), by0, ddy);
-    by1 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddy, by1, _CMP_GT_OQ), by1, ddy);
-  }
-  i0 = i;
-  alignas(64) double a1[8], a2[8], ax0[8], ax1[8], ay0[8], ay1[8];
-  _mm512_store_pd(a1, m1);
-  _mm512_store_pd(a2, m2);
-  _mm512_store_pd(ax0, bx0);
-  _mm512_store_pd(ax1, bx1);
-  _mm512_store_pd(ay0, by0);
-  _mm512_store_pd(ay1, by1);
-  Motion m;
-  for (std::size_t l = 0; l < 8; ++l) {
-    Motion lm;
-    lm.max_d2 = a1[l];
-    lm.second_d2 = a2[l];
-    lm.dx_min = ax0[l];
-    lm.dx_max = ax1[l];
-    lm.dy_min = ay0[l];
-    lm.dy_max = ay1[l];
-    m = Motion::combine(m, lm);
-  }
-  m.bad = bad != 0;
-  return m;
-}
-#endif
-
 template <class E, bool Gravity, bool Background>
 Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end) {
   // Everything the loop reads or writes through a local: the parameters by value and
@@ -242,8 +89,135 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   bool bad = false, wall_over = false;
   std::size_t i0 = begin;
 #if defined(__AVX512F__)
-  const Motion lanes_motion =
-      p.scalar ? Motion{} : simd_blocks<E, Gravity, Background>(s, p, begin, end, i0, walls, over_wall, wall_over);
+  // On AVX-512, whole blocks of 8 particles first, one particle per lane (the scalar
+  // loop below takes the rest, other targets, and the tests' reference path,
+  // p.scalar). Each particle's pair sum stays per particle (its order is canonical), and
+  // so do its wall contacts (walls) and the wall guard (over_wall), only for the lanes
+  // that need them. The rest is the scalar loop's arithmetic lane by lane, the same
+  // operations in the same order, so the same bits.
+  Motion lanes_motion;
+  {
+    const __m512d vdtk = _mm512_set1_pd(dtk), vdtd = _mm512_set1_pd(dtd);
+    const __m512d vwidth = _mm512_set1_pd(width), vheight = _mm512_set1_pd(height);
+    const __m512d vg = _mm512_set1_pd(g), vgamma_b = _mm512_set1_pd(gamma_b);
+    const __m512d zero = _mm512_setzero_pd();
+    constexpr auto K = static_cast<long long>(ParticleStore::kRec);
+    const __m512i stride = _mm512_setr_epi64(0, K, 2 * K, 3 * K, 4 * K, 5 * K, 6 * K, 7 * K);
+    __m512d m1 = zero, m2 = zero;
+    __m512d bx0 = _mm512_set1_pd(1e300), bx1 = _mm512_set1_pd(-1e300), by0 = bx0, by1 = bx1;
+    __mmask8 vbad = 0;
+    std::size_t i = begin;
+    for (; !p.scalar && i + 8 <= end; i += 8) {
+      alignas(64) double sfx[8], sfy[8], stq[8];
+      const __m512d r = _mm512_loadu_pd(rs + i);
+      if (pairs) {
+        for (std::size_t l = 0; l < 8; ++l) {
+          const PairSum ps = sum_pairs_of(view, i + l);
+          sfx[l] = ps.fx;
+          sfy[l] = ps.fy;
+          stq[l] = ps.ft;
+        }
+        _mm512_store_pd(stq, E::rotation ? _mm512_mul_pd(r, _mm512_load_pd(stq)) : zero);
+      } else {
+        _mm512_store_pd(sfx, _mm512_loadu_pd(fxs + i));
+        _mm512_store_pd(sfy, _mm512_loadu_pd(fys + i));
+        _mm512_store_pd(stq, _mm512_loadu_pd(tqs + i));
+      }
+      const __m512d x0 = _mm512_loadu_pd(xs + i), y0 = _mm512_loadu_pd(ys + i);
+      const __m512d vx0 = _mm512_loadu_pd(vxs + i), vy0 = _mm512_loadu_pd(vys + i);
+      const __m512d wr = _mm512_sub_pd(vwidth, r), hr = _mm512_sub_pd(vheight, r);
+      const __mmask8 near = _mm512_cmp_pd_mask(x0, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(x0, wr, _CMP_GT_OQ) |
+                            _mm512_cmp_pd_mask(y0, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(y0, hr, _CMP_GT_OQ);
+      const __m512d flag = _mm512_i64gather_pd(stride, recs + ParticleStore::kRec * i + ParticleStore::kRecWall, 8);
+      const auto todo = static_cast<unsigned>(near | _mm512_cmp_pd_mask(flag, zero, _CMP_NEQ_UQ));
+      for (unsigned t = todo; t != 0; t &= t - 1) {
+        const auto l = static_cast<std::size_t>(__builtin_ctz(t));
+        const std::size_t k = i + l;
+        const double rk = rs[k];
+        const double rw = E::rotation ? rk * oms[k] : 0.0;
+        walls(k, ((near >> l) & 1u) != 0, rk, xs[k], ys[k], vxs[k], vys[k], rw, sfx[l], sfy[l], stq[l]);
+      }
+      __m512d fx = _mm512_load_pd(sfx), fy = _mm512_load_pd(sfy);
+      if constexpr (Background) {
+        fx = _mm512_sub_pd(fx, _mm512_mul_pd(vgamma_b, vx0));
+        fy = _mm512_sub_pd(fy, _mm512_mul_pd(vgamma_b, vy0));
+      }
+      const __m512d im = _mm512_loadu_pd(inv_ms + i);
+      const __m512d ax = _mm512_mul_pd(fx, im);
+      __m512d ay = _mm512_mul_pd(fy, im);
+      if constexpr (Gravity) ay = _mm512_sub_pd(ay, vg);
+      const __m512d vx = _mm512_add_pd(vx0, _mm512_mul_pd(ax, vdtk)), vy = _mm512_add_pd(vy0, _mm512_mul_pd(ay, vdtk));
+      _mm512_storeu_pd(vxs + i, vx);
+      _mm512_storeu_pd(vys + i, vy);
+      const __m512d x = _mm512_add_pd(x0, _mm512_mul_pd(vx, vdtd)), y = _mm512_add_pd(y0, _mm512_mul_pd(vy, vdtd));
+      _mm512_storeu_pd(xs + i, x);
+      _mm512_storeu_pd(ys + i, y);
+      const auto near_new =
+          static_cast<unsigned>(_mm512_cmp_pd_mask(x, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(x, wr, _CMP_GT_OQ) |
+                                _mm512_cmp_pd_mask(y, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(y, hr, _CMP_GT_OQ));
+      if (near_new) {
+        alignas(64) double lx[8], ly[8];
+        _mm512_store_pd(lx, x);
+        _mm512_store_pd(ly, y);
+        for (unsigned t = near_new; t != 0; t &= t - 1) {
+          const auto l = static_cast<std::size_t>(__builtin_ctz(t));
+          wall_over |= over_wall(rs[i + l], lx[l], ly[l]);
+        }
+      }
+      // The 8 records, whole: the new x, y, v and omega, and the fields they already hold
+      // (R, m, the wall flag, which walls() may just have changed).
+      __m512d f[8];
+      f[ParticleStore::kRecX] = x;
+      f[ParticleStore::kRecY] = y;
+      f[ParticleStore::kRecVx] = vx;
+      f[ParticleStore::kRecVy] = vy;
+      f[ParticleStore::kRecR] = r;
+      f[ParticleStore::kRecM] = _mm512_loadu_pd(ms + i);
+      f[ParticleStore::kRecWall] =
+          todo ? _mm512_i64gather_pd(stride, recs + ParticleStore::kRec * i + ParticleStore::kRecWall, 8) : flag;
+      if constexpr (E::rotation) {
+        const __m512d tq = _mm512_load_pd(stq);
+        const __m512d om = _mm512_add_pd(_mm512_loadu_pd(oms + i), _mm512_mul_pd(_mm512_mul_pd(tq, _mm512_loadu_pd(inv_Is + i)), vdtk));
+        _mm512_storeu_pd(oms + i, om);
+        _mm512_storeu_pd(ths + i, _mm512_add_pd(_mm512_loadu_pd(ths + i), _mm512_mul_pd(om, vdtd)));
+        f[ParticleStore::kRecOmega] = om;
+      } else {
+        f[ParticleStore::kRecOmega] = _mm512_loadu_pd(oms + i);
+      }
+      simd::transpose_store8(recs + ParticleStore::kRec * i, f);
+      const __m512d ddx = _mm512_sub_pd(x, _mm512_loadu_pd(xrs + i)), ddy = _mm512_sub_pd(y, _mm512_loadu_pd(yrs + i));
+      const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy));
+      // Not finite: NaN or an infinity (fpclass categories 0x01, 0x80, 0x08, 0x10).
+      vbad |= _mm512_fpclass_pd_mask(d2, 0x99) | _mm512_fpclass_pd_mask(vx, 0x99) | _mm512_fpclass_pd_mask(vy, 0x99);
+      // Per lane, the two largest |d|^2 and the box, as the scalar loop keeps them.
+      const __mmask8 gt1 = _mm512_cmp_pd_mask(d2, m1, _CMP_GT_OQ), gt2 = _mm512_cmp_pd_mask(d2, m2, _CMP_GT_OQ);
+      m2 = _mm512_mask_blend_pd(gt1, _mm512_mask_blend_pd(gt2, m2, d2), m1);
+      m1 = _mm512_mask_blend_pd(gt1, m1, d2);
+      bx0 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddx, bx0, _CMP_LT_OQ), bx0, ddx);
+      bx1 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddx, bx1, _CMP_GT_OQ), bx1, ddx);
+      by0 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddy, by0, _CMP_LT_OQ), by0, ddy);
+      by1 = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ddy, by1, _CMP_GT_OQ), by1, ddy);
+    }
+    i0 = i;
+    alignas(64) double a1[8], a2[8], ax0[8], ax1[8], ay0[8], ay1[8];
+    _mm512_store_pd(a1, m1);
+    _mm512_store_pd(a2, m2);
+    _mm512_store_pd(ax0, bx0);
+    _mm512_store_pd(ax1, bx1);
+    _mm512_store_pd(ay0, by0);
+    _mm512_store_pd(ay1, by1);
+    for (std::size_t l = 0; l < 8; ++l) {
+      Motion lm;
+      lm.max_d2 = a1[l];
+      lm.second_d2 = a2[l];
+      lm.dx_min = ax0[l];
+      lm.dx_max = ax1[l];
+      lm.dy_min = ay0[l];
+      lm.dy_max = ay1[l];
+      lanes_motion = Motion::combine(lanes_motion, lm);
+    }
+    lanes_motion.bad = vbad != 0;
+  }
 #endif
   for (std::size_t i = i0; i < end; ++i) {
     const double r = rs[i];

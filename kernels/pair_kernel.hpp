@@ -64,12 +64,21 @@ struct PairSumView {
         pair_start(l.pair_start.data()) {}
 };
 
+// Particle i's entries: those whose pair a partner owns, [b, e) of the full list (inc
+// gives the pair), then the pairs it owns, [q0, q1) of pres.
+struct PairRanges {
+  std::size_t b, e, q0, q1;
+};
+inline PairRanges pair_ranges(const PairSumView& l, std::size_t i) {
+  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
+  const auto b = static_cast<std::size_t>(l.start[i]);
+  return {b, b + static_cast<std::size_t>(l.count[i]) - (q1 - q0), q0, q1};
+}
+
 // The plain loop: the reference the vector path below must match bit for bit (tests).
 inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
   const double* pres = l.pres;
-  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
-  const auto b = static_cast<std::size_t>(l.start[i]);
-  const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);
+  const auto [b, e, q0, q1] = pair_ranges(l, i);
   double fx = 0, fy = 0, ft = 0;
   for (std::size_t k = b; k < e; ++k) {
     const double* r = pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1);
@@ -95,9 +104,7 @@ inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
 inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
 #if defined(__AVX2__)
   const double* pres = l.pres;
-  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
-  const auto b = static_cast<std::size_t>(l.start[i]);
-  const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);  // end of the partner-owned entries
+  const auto [b, e, q0, q1] = pair_ranges(l, i);
   const auto sign = static_cast<long long>(0x8000000000000000ull);
   const __m256d flip = _mm256_castsi256_pd(_mm256_set_epi64x(0, 0, sign, sign));
   __m256d acc = _mm256_setzero_pd();

@@ -735,7 +735,7 @@ TEST(ContactFinish, SimdBlocksMatchScalarLoopBitForBit) {
     ParticleStore s;
     NeighborList l;
     std::atomic<bool> over{false};
-    kernels::StepParams p;
+    kernels::StepParams p = {};
   };
   Copy a{sim.store(), sim.neighbors()}, b{sim.store(), sim.neighbors()};
   for (Copy* c : {&a, &b}) {
