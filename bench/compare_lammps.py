@@ -94,6 +94,69 @@ def core_to_core_ns(bench):
         return None
 
 
+def render(header, scenes, threads, times, n_of, steps):
+    """The markdown table and its rows from the loop times of every repeat.
+
+    The machine's speed drifts within minutes, by as much as the engines differ, and a
+    drift hits whichever runs it meets. The ratio column therefore takes the ratio
+    within each repeat (LAMMPS's run and dempack's, one right after the other) and
+    reports the median of those, with their range; the loop columns are the medians of
+    each engine's own runs. The same for dempack's own gain on more threads, from its
+    runs in the same repeat."""
+    rows = []
+    for s in scenes:
+        for t in threads:
+            lt, dt = times[(s, t, "lammps")], times[(s, t, "dempack")]
+            lm, dm = statistics.median(lt), statistics.median(dt)
+            per = [x / y for x, y in zip(lt, dt)]
+            n = n_of[(s, t)]
+            rows.append({"scene": s, "threads_or_ranks": t, "lammps_loop_s": lm, "dempack_loop_s": dm,
+                         "lammps_particle_steps_per_s": n * steps / lm, "dempack_particle_steps_per_s": n * steps / dm,
+                         "ratio_of_medians": lm / dm, "ratio": statistics.median(per), "ratio_min": min(per),
+                         "ratio_max": max(per), "repeats": len(per), "n": n})
+    lines = [header, "", "| scene | threads/ranks | LAMMPS loop (s) | dempack loop (s) | LAMMPS p-steps/s | dempack p-steps/s "
+             "| dempack / LAMMPS | range over repeats |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['threads_or_ranks']} | {r['lammps_loop_s']:.2f} | {r['dempack_loop_s']:.2f} | "
+                     f"{r['lammps_particle_steps_per_s']:.3g} | {r['dempack_particle_steps_per_s']:.3g} | {r['ratio']:.2f}x | "
+                     f"{r['ratio_min']:.2f}-{r['ratio_max']:.2f} |")
+    gains = []
+    for sc in scenes:
+        if 1 in threads:
+            for t in threads:
+                if t > 1:
+                    g = [x / y for x, y in zip(times[(sc, 1, "dempack")], times[(sc, t, "dempack")])]
+                    gains.append(f"{sc} {statistics.median(g):.2f}x on {t} ({min(g):.2f}-{max(g):.2f})")
+    lines += ["", "Loop columns: medians of each engine's runs. Ratio and gain: medians (and range) of the "
+              "ratios within each repeat, whose runs are adjacent in time."]
+    if gains:
+        lines += ["", "dempack's own gain over its one-thread loop: " + ", ".join(gains) + "."]
+    return "\n".join(lines) + "\n", rows
+
+
+def rerender(path):
+    """Prints the table of an earlier run's compare.json again (with this script's
+    statistics), without running anything."""
+    try:
+        d = json.load(open(path))
+        d["raw"], d["rows"], d["header"]
+    except (OSError, ValueError, KeyError) as e:
+        sys.exit(f"compare: --render {path}: not a compare.json of this script ({e})")
+    times, n_of, scenes, threads = {}, {}, [], []
+    for k, v in d["raw"].items():
+        sc, t, eng = k.rsplit("/", 2)
+        times[(sc, int(t), eng)] = v
+        if sc not in scenes:
+            scenes.append(sc)
+        if int(t) not in threads:
+            threads.append(int(t))
+    for r in d["rows"]:
+        n_of[(r["scene"], r["threads_or_ranks"])] = r["n"]
+    steps = d.get("steps") or int(re.search(r"; (\d+) steps", d["header"]).group(1))
+    md, _ = render(d["header"], scenes, threads, times, n_of, steps)
+    print(md)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=3)
@@ -104,7 +167,12 @@ def main():
     ap.add_argument("--dempack", default=os.path.join(ROOT, "build", "dempack"))
     ap.add_argument("--bench", default=os.path.join(ROOT, "build", "dempack_bench"),
                     help="the benchmark binary, for the core-to-core latency recorded with each repeat")
+    ap.add_argument("--render", metavar="COMPARE_JSON",
+                    help="print the table of an earlier run's compare.json again, and run nothing")
     a = ap.parse_args()
+    if a.render:
+        rerender(a.render)
+        return
     scenes = a.scenes.split(",")
     for s in scenes:
         if s not in SCENES:
@@ -139,15 +207,6 @@ def main():
                       f"({time.time() - t0:.0f} s elapsed)", file=sys.stderr)
         c2c.append(core_to_core_ns(a.bench))
 
-    rows = []
-    for s in scenes:
-        for t in threads:
-            lm = statistics.median(times[(s, t, "lammps")])
-            dm = statistics.median(times[(s, t, "dempack")])
-            n = info[(s, t)]["n"]
-            rows.append({"scene": s, "threads_or_ranks": t, "lammps_loop_s": lm, "dempack_loop_s": dm,
-                         "lammps_particle_steps_per_s": n * a.steps / lm, "dempack_particle_steps_per_s": n * a.steps / dm,
-                         "ratio": lm / dm, "repeats": a.repeats, **info[(s, t)]})
     machine = subprocess.run(["uname", "-srm"], capture_output=True, text=True).stdout.strip()
     cpu = ""
     try:
@@ -160,24 +219,14 @@ def main():
     if known:
         header += (f" Core-to-core round trip (BM_CoreToCore) before the first repeat and after each: "
                    f"{', '.join(str(v) for v in known)} ns.")
-    lines = [header, "", "| scene | threads/ranks | LAMMPS loop (s) | dempack loop (s) | LAMMPS p-steps/s | dempack p-steps/s | dempack / LAMMPS |",
-             "|---|---|---|---|---|---|---|"]
+    n_of = {(s, t): info[(s, t)]["n"] for s in scenes for t in threads}
+    md, rows = render(header, scenes, threads, times, n_of, a.steps)
     for r in rows:
-        lines.append(f"| {r['scene']} | {r['threads_or_ranks']} | {r['lammps_loop_s']:.2f} | {r['dempack_loop_s']:.2f} | "
-                     f"{r['lammps_particle_steps_per_s']:.3g} | {r['dempack_particle_steps_per_s']:.3g} | {r['ratio']:.2f}x |")
-    gains = []
-    for sc in scenes:
-        if 1 in threads:
-            base = statistics.median(times[(sc, 1, "dempack")])
-            for t in threads:
-                if t > 1:
-                    gains.append(f"{sc} {base / statistics.median(times[(sc, t, 'dempack')]):.2f}x on {t}")
-    if gains:
-        lines += ["", "dempack's own gain over its one-thread loop: " + ", ".join(gains) + "."]
-    md = "\n".join(lines) + "\n"
+        r.update(info[(r["scene"], r["threads_or_ranks"])])
     print(md)
     open(os.path.join(a.out, "compare.md"), "w").write(md)
-    json.dump({"header": header, "rows": rows, "core_to_core_round_trip_ns": c2c, "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()}},
+    json.dump({"header": header, "steps": a.steps, "rows": rows, "core_to_core_round_trip_ns": c2c,
+               "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()}},
               open(os.path.join(a.out, "compare.json"), "w"), indent=2)
     print(f"compare: wrote {a.out}/compare.md and compare.json", file=sys.stderr)
     shutil.rmtree(work, ignore_errors=True)
