@@ -4,6 +4,7 @@
 #include <csignal>
 #include <cstdio>
 #include <iostream>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -55,6 +56,10 @@ int main(int argc, char** argv) {
   auto* run = app.add_subcommand("run", "run a scene and write DIR/trajectory.h5 and DIR/summary.json");
   add_scene_args(run, run_args);
   run->add_option("--threads", run_opt.engine.threads, "worker threads (default: all cores)")->check(CLI::NonNegativeNumber);
+  run->add_option("--pair-owner", run_opt.engine.pair_owner,
+                  "which particle of a pair owns it in the pair list: id, slot, or auto (slot from 12000 particles "
+                  "on); the same results to the bit, only the speed differs")
+      ->transform(CLI::CheckedTransformer(std::map<std::string, PairOwner>{{"auto", PairOwner::Auto}, {"id", PairOwner::Id}, {"slot", PairOwner::Slot}}, CLI::ignore_case));
   run->add_flag("--deterministic", run_opt.engine.deterministic,
                 "accepted for scripts; results are always bit-identical for any thread count, skin and sort interval");
   run->add_option("--out", out_dir, "output folder (default: out/<scene>-s<seed>)");

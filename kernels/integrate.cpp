@@ -84,6 +84,24 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     }
     return over;
   };
+  // The fused sweep: before particle i - 1 is advanced, every batch holding a pair of rows
+  // below i is evaluated. Batches go out in runs that also cover the next kAhead
+  // particles' rows, so that the kernel's call and set-up are paid once per run.
+  constexpr std::size_t kAhead = 64;
+  const PairKernelFn sweep_fn = p.sweep_fn;
+  std::size_t swept = p.sweep_b0;
+  const std::size_t sweep_end = p.sweep_b1;
+  const std::int32_t* __restrict row_start = p.sweep_list ? p.sweep_list->pair_start.data() : nullptr;
+  auto sweep_to = [&](std::size_t upto) __attribute__((always_inline)) {
+    if (!sweep_fn) return;
+    constexpr std::size_t W = simd::W;
+    if ((static_cast<std::size_t>(row_start[upto]) + W - 1) / W <= swept) return;
+    const std::size_t ahead = upto + kAhead < end ? upto + kAhead : end;
+    std::size_t to = (static_cast<std::size_t>(row_start[ahead]) + W - 1) / W;
+    to = to < sweep_end ? to : sweep_end;
+    if (sweep_fn(s, *p.sweep_list, law, swept, to) && p.on_deep) p.on_deep(p.deep_ctx, swept, to);
+    swept = to;
+  };
   double maxd2 = 0.0, secd2 = 0.0;
   double dx0 = 1e300, dx1 = -1e300, dy0 = 1e300, dy1 = -1e300;
   bool bad = false, wall_over = false;
@@ -108,6 +126,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     __mmask8 vbad = 0;
     std::size_t i = begin;
     for (; !p.scalar && i + 8 <= end; i += 8) {
+      sweep_to(i + 8);
       alignas(64) double sfx[8], sfy[8], stq[8];
       const __m512d r = _mm512_loadu_pd(rs + i);
       if (pairs) {
@@ -220,6 +239,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   }
 #endif
   for (std::size_t i = i0; i < end; ++i) {
+    sweep_to(i + 1);
     const double r = rs[i];
     double fx, fy, tq;
     if (pairs) {
@@ -284,6 +304,11 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     dx1 = ddx > dx1 ? ddx : dx1;
     dy0 = ddy < dy0 ? ddy : dy0;
     dy1 = ddy > dy1 ? ddy : dy1;
+  }
+  // The batches left: padding, or pairs of rows beyond `end` that this range was given.
+  if (sweep_fn && swept < sweep_end) {
+    if (sweep_fn(s, *p.sweep_list, law, swept, sweep_end) && p.on_deep) p.on_deep(p.deep_ctx, swept, sweep_end);
+    swept = sweep_end;
   }
   if (wall_over && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
   Motion m;

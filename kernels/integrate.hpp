@@ -14,6 +14,7 @@
 #include <cstddef>
 
 #include "kernels/force_law.hpp"
+#include "kernels/pair_kernel.hpp"
 #include "runtime/neighbor.hpp"
 #include "runtime/store.hpp"
 
@@ -31,6 +32,19 @@ struct StepParams {
   double dt_kick = 0, dt_drift = 0;
   // Set (never cleared) when a wall overlap exceeds law.overlap_bound x the radius.
   std::atomic<bool>* wall_overlap_flag = nullptr;
+  // The fused sweep: the pass also evaluates the pair batches [sweep_b0, sweep_b1) of
+  // sweep_list with sweep_fn (a pair kernel), each batch before the first particle whose
+  // sum needs it is advanced. A pair belongs to the row of its smaller slot, so once the
+  // rows up to particle i are evaluated, particle i has all its results, and neither
+  // side of a pair evaluated later has moved yet. Null sweep_fn: the pair phase has run
+  // before the pass.
+  PairKernelFn sweep_fn = nullptr;
+  NeighborList* sweep_list = nullptr;
+  std::size_t sweep_b0 = 0, sweep_b1 = 0;
+  // Called for every range of batches in which sweep_fn found an overlap beyond the
+  // guard's bound, while none of their particles has moved yet.
+  void (*on_deep)(void* ctx, std::size_t b0, std::size_t b1) = nullptr;
+  void* deep_ctx = nullptr;
   // Tests only: advance every particle with the scalar loop, the reference that the
   // AVX-512 blocks of 8 particles must match bit for bit.
   bool scalar = false;

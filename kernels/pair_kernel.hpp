@@ -43,35 +43,37 @@ struct PairSum {
   double fx = 0, fy = 0, ft = 0;  // force on the particle, sum of tangential components
 };
 
-// Sum of particle i's pair results, in partner-id order. The owner of a pair receives
-// +f, the partner -f (exact negation: Newton's third law to the bit); both receive the
-// same tangential component, whose torque is R ft on each (SPEC 3).
-//
-// In partner-id order a particle's list is first the pairs its partners own (partner id
-// below its own: -f, found through inc), then the pairs it owns (+f), which are
-// contiguous in pres from pair_start[i]: no index to load and no sign per entry
-// (x - y is x + (-y) to the bit, so the bits are those of a signed sum). This was 7%
-// faster than summing two particles side by side through inc on the monosized bed, and
-// 17% with the attraction's ~30 entries (docs/performance.md, session 6).
+// Sum of particle i's pair results, in partner-id order. The pi side of a pair (the
+// smaller id) receives +f, the pj side -f (exact negation: Newton's third law to the
+// bit); both receive the same tangential component, whose torque is R ft on each
+// (SPEC 3). x - y is x + (-y) to the bit, so the bits are those of a signed sum.
+// - Owner by slot: every entry goes through inc, whose low bit says the side.
+// - Owner by id: the list is first the pairs its partners own (partner id below its own:
+//   -f, found through inc), then the pairs it owns (+f), which are contiguous in pres
+//   from pair_start[i]: no index to load and no sign per entry. This was 7% faster than
+//   summing through inc on the monosized bed, and 17% with the attraction's ~30 entries
+//   (docs/performance.md, session 6).
 // The arrays sum_pairs_of reads, as plain pointers: the finish pass takes them once, so
 // that its stores cannot make the compiler reload them for every particle.
 struct PairSumView {
   const double* pres = nullptr;
   const std::int32_t *inc = nullptr, *start = nullptr, *count = nullptr, *pair_start = nullptr;
+  bool by_slot = false;
   PairSumView() = default;
   explicit PairSumView(const NeighborList& l)
       : pres(l.pres.data()), inc(l.inc.data()), start(l.start.data()), count(l.count.data()),
-        pair_start(l.pair_start.data()) {}
+        pair_start(l.pair_start.data()), by_slot(l.by_slot) {}
 };
 
-// Particle i's entries: those whose pair a partner owns, [b, e) of the full list (inc
-// gives the pair), then the pairs it owns, [q0, q1) of pres.
+// Particle i's entries: [b, e) of the full list through inc, then (owner by id) the
+// pairs it owns, [q0, q1) of pres.
 struct PairRanges {
   std::size_t b, e, q0, q1;
 };
 inline PairRanges pair_ranges(const PairSumView& l, std::size_t i) {
-  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
   const auto b = static_cast<std::size_t>(l.start[i]);
+  if (l.by_slot) return {b, b + static_cast<std::size_t>(l.count[i]), 0, 0};
+  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
   return {b, b + static_cast<std::size_t>(l.count[i]) - (q1 - q0), q0, q1};
 }
 
@@ -82,8 +84,13 @@ inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
   double fx = 0, fy = 0, ft = 0;
   for (std::size_t k = b; k < e; ++k) {
     const double* r = pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1);
-    fx -= r[0];
-    fy -= r[1];
+    if (l.inc[k] & 1) {
+      fx -= r[0];
+      fy -= r[1];
+    } else {
+      fx += r[0];
+      fy += r[1];
+    }
     ft += r[2];
   }
   for (std::size_t q = q0; q < q1; ++q) {
@@ -97,19 +104,30 @@ inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
 
 // The same sum with the three components side by side in one vector (fx, fy, ft, and an
 // unused lane): one lane-wise addition per entry, each lane the scalar loop's operation,
-// so the same bits. A partner-owned entry adds (-fx, -fy, +ft), its sign bits flipped.
-// Each load also reads the double after the entry's three (the next pair's, or the
-// slot of slack at the end of pres) into the unused lane. 12% off the finish pass of
-// paper-mono-soft (docs/performance.md, session 7).
+// so the same bits. A pj-side entry adds (-fx, -fy, +ft): its sign bits flipped by an
+// xor with the mask that the entry's low bit picks. Each load also reads the double
+// after the entry's three (the next pair's, or the slot of slack at the end of pres)
+// into the unused lane. 12% off the finish pass of paper-mono-soft (docs/performance.md,
+// session 7).
 inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
 #if defined(__AVX2__)
   const double* pres = l.pres;
   const auto [b, e, q0, q1] = pair_ranges(l, i);
   const auto sign = static_cast<long long>(0x8000000000000000ull);
-  const __m256d flip = _mm256_castsi256_pd(_mm256_set_epi64x(0, 0, sign, sign));
+  alignas(32) static constexpr long long flips[2][4] = {{0, 0, 0, 0}, {sign, sign, 0, 0}};
   __m256d acc = _mm256_setzero_pd();
-  for (std::size_t k = b; k < e; ++k)
-    acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1)), flip));
+  if (l.by_slot) {
+    for (std::size_t k = b; k < e; ++k) {
+      const auto c = static_cast<std::size_t>(l.inc[k]);
+      const __m256d flip = _mm256_castsi256_pd(_mm256_load_si256(reinterpret_cast<const __m256i*>(flips[c & 1])));
+      acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * (c >> 1)), flip));
+    }
+  } else {
+    // By id, [b, e) are all pj-side entries.
+    const __m256d flip = _mm256_castsi256_pd(_mm256_load_si256(reinterpret_cast<const __m256i*>(flips[1])));
+    for (std::size_t k = b; k < e; ++k)
+      acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1)), flip));
+  }
   for (std::size_t q = q0; q < q1; ++q) acc = _mm256_add_pd(acc, _mm256_loadu_pd(pres + 3 * q));
   alignas(32) double out[4];
   _mm256_store_pd(out, acc);

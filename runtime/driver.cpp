@@ -557,7 +557,8 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   j["max_relative_overlap"] = sim.max_relative_overlap();
   j["peak_relative_overlap"] = std::max(sim.peak_relative_overlap(), sim.max_relative_overlap());
   j["effects"] = sim.effects().describe();
-  j["neighbor"] = {{"skin_m", sim.skin()}, {"list_builds", sim.list_builds()}, {"entries", sim.neighbors().entries()}};
+  j["neighbor"] = {{"skin_m", sim.skin()}, {"list_builds", sim.list_builds()}, {"entries", sim.neighbors().entries()},
+                   {"pair_owner", sim.pairs_owned_by_slot() ? "slot" : "id"}};
   j["engine_memory_bytes"] = sim.memory_bytes();
   j["phase_times_s"] = {{"pair", pt.pair}, {"neighbor", pt.neighbor}, {"sort", pt.sort}, {"integrate", pt.integrate},
                         {"other", std::max(0.0, wall - loop)}};

@@ -157,6 +157,8 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
   policy_.width = scene_.width;
   policy_.height = scene_.height;
   policy_.r_max = rmax;
+  policy_.own_by_slot = opt_.pair_owner == PairOwner::Slot ||
+                        (opt_.pair_owner == PairOwner::Auto && n >= EngineOptions::kSlotOwnerFrom);
 
   pair_key_ = {effects_.damping, effects_.friction, effects_.rotation && effects_.friction, effects_.attraction};
   pair_fn_ = kernels::select_pair_kernel(pair_key_);
@@ -280,13 +282,23 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
     }
   }
   // Every non-zero pair elongation once, a < b, ascending: ids in order, and within a
-  // particle its partners by id. These are the pairs each particle owns (partner id
-  // above its own), which the pair list holds in that order.
+  // particle its partners by id, those above its own id. By id these are exactly the
+  // pairs it owns, which its row holds in that order; by slot they are found through the
+  // full list's entries (also in partner-id order).
   for (std::size_t k = 0; k < n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
-    const auto q0 = static_cast<std::size_t>(list_.pair_start[i]), q1 = static_cast<std::size_t>(list_.pair_start[i + 1]);
-    for (std::size_t q = q0; q < q1; ++q)
-      if (list_.delta[q] != 0.0) st.history.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
+    if (!list_.by_slot) {
+      const auto q0 = static_cast<std::size_t>(list_.pair_start[i]), q1 = static_cast<std::size_t>(list_.pair_start[i + 1]);
+      for (std::size_t q = q0; q < q1; ++q)
+        if (list_.delta[q] != 0.0) st.history.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
+      continue;
+    }
+    const auto e0 = static_cast<std::size_t>(list_.start[i]), e1 = e0 + static_cast<std::size_t>(list_.count[i]);
+    for (std::size_t e = e0; e < e1; ++e) {
+      if (list_.inc[e] & 1) continue;  // the partner has the smaller id
+      const double d = list_.entry_delta(e);
+      if (d != 0.0) st.history.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.j[e])], d});
+    }
   }
   st.need_rebuild = need_rebuild_;
   st.force_resort = force_resort_;
@@ -354,38 +366,63 @@ void Simulation::step() {
   auto batch_of = [&](std::size_t t) {
     return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
   };
-  if (T == 1) {
-    if (pair_fn_(store_, list_, step_params_.law, 0, list_.pair_batches())) deep_overlap_.store(true, std::memory_order_relaxed);
-  } else {
-    arena_->execute([&] {
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-        for (std::size_t t = r.begin(); t < r.end(); ++t) {
-          const std::size_t b0 = batch_of(t), b1 = batch_of(t + 1);
-          if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
-        }
-      }, tbb::static_partitioner());
-    });
-  }
-  times_.pair += since(t0);
-  // The kernels flag overlaps beyond the guard's bound every step; naming them (and
-  // stopping) is the rare path.
-  if (deep_overlap_.load()) check_overlaps();
-  t0 = Clock::now();
   step_params_.dt_kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt;
   kernels::Motion motion;
-  if (T == 1) {
+  // One thread, pairs owned by slot: the pair phase and the finish pass as one sweep over
+  // the storage (StepParams::sweep_fn), so that each row's results are summed while
+  // still in cache.
+  // Every kFusedSample-th step runs them in two phases instead (the same bits), to
+  // measure the split of the time between them (PhaseTimes::split).
+  constexpr std::int64_t kFusedSample = 128;
+  if (T == 1 && list_.by_slot && steps_ % kFusedSample != 0) {
+    sweep_deep_ = false;
+    sweep_worst_ = Worst{};
+    step_params_.sweep_fn = pair_fn_;
+    step_params_.sweep_list = &list_;
+    step_params_.sweep_b0 = 0;
+    step_params_.sweep_b1 = list_.pair_batches();
+    step_params_.on_deep = &Simulation::note_deep;
+    step_params_.deep_ctx = this;
     motion = finish_fn_(store_, step_params_, 0, n);
+    step_params_.sweep_fn = nullptr;
+    times_.fused += since(t0);
+    // A pair beyond the bound, named as check_overlaps would have named it before the
+    // step: the sweep judged every pair before either side moved. The state has moved
+    // on meanwhile, but a stopped run's state is not used (the driver keeps its own
+    // last good copy).
+    if (sweep_deep_) judge_overlaps(sweep_worst_, Worst{});
   } else {
-    part_motion_.assign(T, kernels::Motion{});
-    arena_->execute([&] {
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-        for (std::size_t t = r.begin(); t < r.end(); ++t)
-          part_motion_[t] = finish_fn_(store_, step_params_, part_[t], part_[t + 1]);
-      }, tbb::static_partitioner());
-    });
-    for (const auto& m : part_motion_) motion = kernels::Motion::combine(motion, m);
+    if (T == 1) {
+      if (pair_fn_(store_, list_, step_params_.law, 0, list_.pair_batches())) deep_overlap_.store(true, std::memory_order_relaxed);
+    } else {
+      arena_->execute([&] {
+        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
+          for (std::size_t t = r.begin(); t < r.end(); ++t) {
+            const std::size_t b0 = batch_of(t), b1 = batch_of(t + 1);
+            if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
+          }
+        }, tbb::static_partitioner());
+      });
+    }
+    times_.pair += since(t0);
+    // The kernels flag overlaps beyond the guard's bound every step; naming them (and
+    // stopping) is the rare path.
+    if (deep_overlap_.load()) check_overlaps();
+    t0 = Clock::now();
+    if (T == 1) {
+      motion = finish_fn_(store_, step_params_, 0, n);
+    } else {
+      part_motion_.assign(T, kernels::Motion{});
+      arena_->execute([&] {
+        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
+          for (std::size_t t = r.begin(); t < r.end(); ++t)
+            part_motion_[t] = finish_fn_(store_, step_params_, part_[t], part_[t + 1]);
+        }, tbb::static_partitioner());
+      });
+      for (const auto& m : part_motion_) motion = kernels::Motion::combine(motion, m);
+    }
+    times_.integrate += since(t0);
   }
-  times_.integrate += since(t0);
   ++steps_;
   if (motion.bad) fail_non_finite();
   if (deep_overlap_.load()) check_overlaps();
@@ -459,24 +496,39 @@ double Simulation::max_relative_overlap() const {
   return worst;
 }
 
+Simulation::Worst Simulation::better(const Worst& x, const Worst& y) {
+  if (x.ratio != y.ratio) return x.ratio > y.ratio ? x : y;
+  return std::pair{x.a, x.b} <= std::pair{y.a, y.b} ? x : y;
+}
+
+Simulation::Worst Simulation::pair_worst(std::size_t q) const {
+  const ParticleStore& s = store_;
+  const auto i = static_cast<std::size_t>(list_.pi[q]), j = static_cast<std::size_t>(list_.pj[q]);
+  const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
+  const double d = std::sqrt(dx * dx + dy * dy);
+  const double ratio = d == 0.0 ? 2.0 : (s.r[i] + s.r[j] - d) / std::min(s.r[i], s.r[j]);
+  return Worst{ratio, s.id[i], s.id[j], i, j, d};
+}
+
+void Simulation::note_deep(void* self, std::size_t b0, std::size_t b1) {
+  // Both sides of every pair in these batches are still at the step's start (the sweep
+  // has not advanced them), so the ratios are those check_overlaps would find now.
+  auto& sim = *static_cast<Simulation*>(self);
+  const std::size_t np = sim.list_.pairs();
+  // From Worst{} (ratio 0), as deepest_overlaps starts: pairs apart never win.
+  for (std::size_t q = b0 * simd::W; q < std::min(np, b1 * simd::W); ++q) sim.sweep_worst_ = better(sim.sweep_worst_, sim.pair_worst(q));
+  sim.sweep_deep_ = true;
+}
+
 std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() const {
   const ParticleStore& s = store_;
   // Deepest pair and deepest wall contact, as parallel reductions whose result does not
   // depend on the split: the larger ratio wins, ties go to the smaller ids.
-  auto better = [](const Worst& x, const Worst& y) {
-    if (x.ratio != y.ratio) return x.ratio > y.ratio ? x : y;
-    return std::pair{x.a, x.b} <= std::pair{y.a, y.b} ? x : y;
-  };
+  auto better = &Simulation::better;
   Worst wp, ww;
   arena_->execute([&] {
     const std::size_t np = list_.pairs();
-    auto pair_at = [&](std::size_t q) {
-      const auto i = static_cast<std::size_t>(list_.pi[q]), j = static_cast<std::size_t>(list_.pj[q]);
-      const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
-      const double d = std::sqrt(dx * dx + dy * dy);
-      const double ratio = d == 0.0 ? 2.0 : (s.r[i] + s.r[j] - d) / std::min(s.r[i], s.r[j]);
-      return Worst{ratio, s.id[i], s.id[j], i, j};
-    };
+    auto pair_at = [&](std::size_t q) { return pair_worst(q); };
 #if defined(__AVX512F__)
     // Eight pairs at a time from the records (the arrays' values, so the same ratios);
     // each lane keeps its best pair, and an exact tie with a lane's best goes through
@@ -586,6 +638,11 @@ bool Simulation::passes_guard() const {
 }
 
 void Simulation::check_overlaps() {
+  const auto [wp, ww] = deepest_overlaps();
+  judge_overlaps(wp, ww);
+}
+
+void Simulation::judge_overlaps(const Worst& wp, const Worst& ww) {
   // Bound: in the initial state an overlap deeper than the smaller radius (the smaller
   // centre inside the larger disk) is refused as invalid input (VALIDATION 10). During
   // the run, impacts legitimately go deep (SPEC 7), so the bound is the scene's
@@ -593,7 +650,6 @@ void Simulation::check_overlaps() {
   // other. Coincident centres are always refused: the contact normal is undefined.
   const ParticleStore& s = store_;
   const double bound = guard_bound();
-  const auto [wp, ww] = deepest_overlaps();
   const double worst = wp.ratio, worst_wall = ww.ratio;
   const std::size_t wi = wp.i, wj = wp.j;
   const std::size_t wslot = ww.i;
@@ -611,8 +667,7 @@ void Simulation::check_overlaps() {
                                         " wall beyond the bound: contacts too soft for the impact speeds (kn, mass scale) or dt too large"});
   }
   if (worst <= bound && worst < 2.0) return;
-  const double dx = s.x[wj] - s.x[wi], dy = s.y[wj] - s.y[wi];
-  const double d = std::sqrt(dx * dx + dy * dy);
+  const double d = wp.dist;
   std::ostringstream m;
   m << "step " << steps_ << " (t = " << time() << " s): particles " << s.id[wi] << " and " << s.id[wj];
   if (d == 0.0) {
@@ -707,11 +762,11 @@ std::size_t Simulation::memory_bytes() const {
     t += b(*v);
   t += b(s.rec) + b(s.id) + b(s.slot_of_id);
   const NeighborList& l = list_;
-  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.pres);
+  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres);
   const NeighborScratch& c = scratch_;
-  t += b(c.old_pair_start) + b(c.old_pj) + b(c.old_delta) + b(c.old_id) + b(c.old_slot_of_id) + b(c.ebase) + b(c.pbase) +
+  t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.old_id) + b(c.old_slot_of_id) + b(c.ebase) + b(c.pbase) +
        b(c.pos);
-  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.offs) + b(blk.owns);
+  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask);
   return t;
 }
 

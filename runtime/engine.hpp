@@ -50,9 +50,19 @@ class SimulationError : public std::runtime_error {
   Details details_;
 };
 
+// Which particle of a pair owns it in the pair list (runtime/neighbor.hpp): the same
+// results to the bit either way, only the speed differs.
+enum class PairOwner { Auto, Id, Slot };
+
 struct EngineOptions {
   int threads = 0;             // 0 = all cores
   bool deterministic = false;  // recorded only: results are always deterministic (see above)
+  // Auto: by slot from kSlotOwnerFrom particles on, by id below. Measured on the
+  // project's machine (1 MiB L2 per core, docs/performance.md, session 8): one thread's
+  // pair and finish time per particle-step is the same both ways at 1e4 disks, 15%
+  // higher by slot at 5000 and 30-40% lower at 2e4 and 5e4.
+  PairOwner pair_owner = PairOwner::Auto;
+  static constexpr std::size_t kSlotOwnerFrom = 12000;
 };
 
 // The effects actually simulated: a scene switch that is on *and* a non-zero parameter.
@@ -67,6 +77,20 @@ kernels::LawParams law_params(const SceneConfig& sc);
 
 struct PhaseTimes {  // seconds spent per phase
   double pair = 0, neighbor = 0, sort = 0, integrate = 0;
+  // One thread runs the pair phase and the finish pass as one sweep (runtime/engine.cpp):
+  // pair and integrate then hold the split of that time measured on the steps run in two
+  // phases, and `fused` the fused steps' time, split in the same proportion by
+  // `split()`.
+  double fused = 0;
+  PhaseTimes split() const {
+    PhaseTimes t = *this;
+    const double sampled = pair + integrate;
+    const double share = sampled > 0 ? pair / sampled : 0.5;
+    t.pair += share * fused;
+    t.integrate += (1.0 - share) * fused;
+    t.fused = 0;
+    return t;
+  }
 };
 
 // Everything of a simulation that determines its future (a checkpoint), in id order:
@@ -116,8 +140,10 @@ class Simulation {
   const kernels::FinishKey& finish_key() const { return finish_key_; }
   // The finish kernel's parameters as the next step would use them (dt_kick aside).
   const kernels::StepParams& step_params() const { return step_params_; }
-  const PhaseTimes& phase_times() const { return times_; }
+  PhaseTimes phase_times() const { return times_.split(); }
   double skin() const { return policy_.skin; }
+  // True if pairs belong to their smaller storage slot (else to their smaller id).
+  bool pairs_owned_by_slot() const { return policy_.own_by_slot; }
   int threads() const { return threads_; }
   bool deterministic() const { return opt_.deterministic; }
   // False once the displacements since the last build may have let a pair approach by
@@ -187,7 +213,15 @@ class Simulation {
     double ratio = 0.0;
     std::int64_t a = -1, b = -1;  // pair ids, or (particle id, wall index)
     std::size_t i = 0, j = 0;     // slots (j unused for walls)
+    double dist = 0.0;            // pairs: the centres' distance
   };
+  static Worst better(const Worst& x, const Worst& y);
+  Worst pair_worst(std::size_t q) const;  // pair q of the list, now
+  // Throws if the deepest pair (wp) or wall contact (ww) is beyond the guard's bound.
+  void judge_overlaps(const Worst& wp, const Worst& ww);
+  // StepParams::on_deep of the fused sweep: folds the pairs of batches [b0, b1) into
+  // sweep_worst_.
+  static void note_deep(void* self, std::size_t b0, std::size_t b1);
   std::pair<Worst, Worst> deepest_overlaps() const;
   double guard_bound() const { return steps_ == 0 ? 1.0 : scene_.max_overlap_fraction; }
 
@@ -212,7 +246,11 @@ class Simulation {
   long long placement_attempts_ = 0;
   double peak_overlap_ = 0.0;
   double r_min_ = 0.0;
-  std::atomic<bool> deep_overlap_{false};  // set by the kernels: some overlap beyond the guard's bound
+  std::atomic<bool> deep_overlap_{false};
+  // The fused sweep's guard: set when a batch had a pair beyond the bound, with the
+  // deepest such pair at the step's start.
+  bool sweep_deep_ = false;
+  Worst sweep_worst_;  // set by the kernels: some overlap beyond the guard's bound
   PhaseTimes times_;
   // The particle ranges of the threads (update_parts), for the list of build parts_built_.
   std::vector<std::size_t> part_;

@@ -390,12 +390,16 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // pair arrays (owner ranges, partners, elongations) and the old slot <-> id maps carry
   // it across the permutation. Everything else of the list is overwritten in place, so a
   // rebuild never holds two whole lists.
-  const bool carry = list.pair_start.size() == n + 1 && list.pairs() > 0;
+  const bool by_slot = p.own_by_slot;
+  const bool carry = list.pair_start.size() == n + 1 && list.pairs() > 0 && list.partner_id.size() >= list.pairs();
+  if (carry && list.by_slot != by_slot)
+    throw std::invalid_argument("neighbour list: rebuilt with another owner rule (ListPolicy::own_by_slot) than it was built with");
+  list.by_slot = by_slot;
   auto& old_pair_start = scratch.old_pair_start;
-  auto& old_pj = scratch.old_pj;
+  auto& old_partner_id = scratch.old_partner_id;
   auto& old_delta = scratch.old_delta;
   std::swap(old_pair_start, list.pair_start);
-  std::swap(old_pj, list.pj);
+  std::swap(old_partner_id, list.partner_id);
   std::swap(old_delta, list.delta);
   auto& old_id = scratch.old_id;
   auto& old_slot_of_id = scratch.old_slot_of_id;
@@ -430,7 +434,9 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     BlockOut& out = blocks[b];
     const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
     out.offs.resize(i1 - i0);
-    out.owns.resize(i1 - i0);
+    out.below.resize(i1 - i0);
+    out.nown.resize(i1 - i0);
+    out.ownmask.resize(i1 - i0);
     std::size_t used = 0;  // out.items is a grow-only buffer: entries [0, used) are this block's
     std::int64_t entries = 0, pairs = 0;
     for (std::size_t i = i0; i < i1; ++i) {
@@ -438,20 +444,29 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       collect_partners(se, s, p, i, out.items, used);
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
-      // Sorted by id; the partners with a smaller id own their pairs.
-      const std::int32_t owned_from = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]));
+      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]));
+      // The pairs this particle owns: partners in later slots.
+      std::int32_t own = 0;
+      std::uint64_t mask = 0;
+      for (std::int32_t e = 0; e < c; ++e) {
+        const bool mine = by_slot ? it[e].second > static_cast<std::int32_t>(i) : e >= below;
+        own += mine;
+        mask |= static_cast<std::uint64_t>(mine) << (e & 63);
+      }
+      out.ownmask[i - i0] = mask;
       out.offs[i - i0] = static_cast<std::int32_t>(first);
-      out.owns[i - i0] = owned_from;
+      out.below[i - i0] = below;
+      out.nown[i - i0] = own;
       list.count[i] = c;
       entries += c;
-      pairs += c - owned_from;
+      pairs += own;
     }
     out.entries = entries;
     out.pairs = pairs;
   });
 
-  // Offsets: full list and owned pairs (partner id > own id). The blocks' bases are a
-  // prefix sum over the few blocks; within a block, in parallel.
+  // Offsets: full list and owned pairs. The blocks' bases are a prefix sum over the few
+  // blocks; within a block, in parallel.
   auto& ebase = scratch.ebase;
   auto& pbase = scratch.pbase;
   ebase.resize(nblocks + 1);
@@ -470,10 +485,10 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     const BlockOut& in = blocks[b];
     auto e = static_cast<std::int32_t>(ebase[b]), q = static_cast<std::int32_t>(pbase[b]);
     const std::size_t i0 = b * kBlock;
-    for (std::size_t k = 0; k < in.owns.size(); ++k) {
+    for (std::size_t k = 0; k < in.nown.size(); ++k) {
       const std::size_t i = i0 + k;
       e += list.count[i];
-      q += list.count[i] - in.owns[k];
+      q += in.nown[k];
       list.start[i + 1] = e;
       list.pair_start[i + 1] = q;
     }
@@ -481,13 +496,14 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   const auto total = static_cast<std::size_t>(list.start[n]);
   const auto npairs = static_cast<std::size_t>(list.pair_start[n]);
   const std::size_t npad = (npairs + simd::W - 1) / simd::W * simd::W;
-  // Every element of these is written below (or, for inc and pres, never read unwritten),
-  // so they are resized, not filled.
+  // Every element of these is written below (or, for pres, never read unwritten), so
+  // they are resized, not filled.
   list.j.resize(total);
-  list.inc.resize(total);  // padding entries are never read
+  list.inc.resize(total);
   list.pi.resize(npad);
   list.pj.resize(npad);
   list.delta.resize(npad);
+  list.partner_id.resize(npairs);
   list.pres.resize(3 * npad + 1);  // results: written by every evaluation before they are read
   list.pres[3 * npad] = 0.0;       // slack: the finish pass's 4-wide loads read one double past a pair
   for (std::size_t q = npairs; q < npad; ++q) {  // padding lanes: the ghost, no history
@@ -496,14 +512,28 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     list.delta[q] = 0.0;
   }
 
-  // Full list and owned pairs, with the carried history: each particle writes
-  // only its own entries, pairs and reference position. Alongside it, one task fills the
-  // entries whose pair the partner owns (partner id < own id). Visiting owners in
-  // ascending id hands every particle its partner-owned pairs in ascending owner id,
-  // which is exactly the order of its first entries: a running position per particle
-  // suffices, no search. That visit is serial, but it reads only the candidates and the
-  // offsets, so it runs while the other threads fill the list (a parallel version, which
-  // searched the partner's pairs for each entry, cost 2.7x as much).
+  // The old elongation of the pair (ids a, b) in the row of its old owner `os` (pairs
+  // by ascending partner id there), found by bisection; 0 if the old list lacked it.
+  auto old_delta_in_row = [&](std::size_t os, std::int32_t partner) {
+    std::size_t lo = static_cast<std::size_t>(old_pair_start[os]), hi = static_cast<std::size_t>(old_pair_start[os + 1]);
+    while (lo < hi) {
+      const std::size_t m = lo + (hi - lo) / 2;
+      const std::int32_t id = old_partner_id[m];
+      if (id < partner) lo = m + 1;
+      else if (id > partner) hi = m;
+      else return old_delta[m];
+    }
+    return 0.0;
+  };
+
+  // Full list and owned pairs, with the carried history: each particle writes only its
+  // own entries, pairs and reference position. Alongside it, one task fills the entries
+  // whose pair a partner owns (a partner in an earlier slot). Row b holds its pairs by
+  // ascending partner id, so visiting the particles in ascending id hands every owner its
+  // pairs in row order: a running position per owner suffices, no search. That visit is
+  // serial, but it reads only the candidates and the offsets, so it runs while the other
+  // threads fill the list (a parallel version, which searched the partner's pairs for
+  // each entry, cost 2.7x as much).
   auto& pos = scratch.pos;
   pos.assign(n, 0);
   tbb::parallel_invoke(
@@ -513,12 +543,22 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
           const BlockOut& ab = blocks[a / kBlock];
           const std::size_t ak = a % kBlock;
           const auto* it = ab.items.data() + ab.offs[ak];
-          const auto q0 = static_cast<std::size_t>(list.pair_start[a]);
-          const auto o = static_cast<std::size_t>(ab.owns[ak]), c = static_cast<std::size_t>(list.count[a]);
-          for (std::size_t e = o; e < c; ++e) {
+          const auto c = static_cast<std::size_t>(list.count[a]), below = static_cast<std::size_t>(ab.below[ak]);
+          const auto base = static_cast<std::size_t>(list.start[a]);
+          auto theirs = [&](std::size_t e) __attribute__((always_inline)) {
             const auto bs = static_cast<std::size_t>(it[e].second);
-            list.inc[static_cast<std::size_t>(list.start[bs]) + static_cast<std::size_t>(pos[bs]++)] =
-                static_cast<std::int32_t>(2 * (q0 + e - o) + 1);
+            list.inc[base + e] = static_cast<std::int32_t>(2 * (static_cast<std::size_t>(list.pair_start[bs]) +
+                                                                static_cast<std::size_t>(pos[bs]++)) +
+                                                           (e < below ? 1 : 0));
+          };
+          if (c <= 64) {
+            // The entries whose pair the partner owns, by the bits of the owned mask (no
+            // branch on each entry's owner).
+            const std::uint64_t all = c == 64 ? ~0ull : (1ull << c) - 1ull;
+            for (std::uint64_t m = ~ab.ownmask[ak] & all; m != 0; m &= m - 1) theirs(static_cast<std::size_t>(__builtin_ctzll(m)));
+          } else {
+            for (std::size_t e = 0; e < c; ++e)
+              if (by_slot ? static_cast<std::size_t>(it[e].second) < a : e < below) theirs(e);
           }
         }
       },
@@ -526,31 +566,51 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
         tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
           const BlockOut& in = blocks[b];
           const std::size_t i0 = b * kBlock;
-          for (std::size_t k = 0; k < in.owns.size(); ++k) {
+          for (std::size_t k = 0; k < in.nown.size(); ++k) {
             const std::size_t i = i0 + k;
             const auto* it = in.items.data() + in.offs[k];
             const auto base = static_cast<std::size_t>(list.start[i]);
             const auto cnt = static_cast<std::size_t>(list.count[i]);
-            const auto o = static_cast<std::size_t>(in.owns[k]);
+            const auto below = static_cast<std::size_t>(in.below[k]);
             const auto me = static_cast<std::int32_t>(s.id[i]);
+            const auto si = static_cast<std::int32_t>(i);
             for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = it[e].second;
-            const auto pb = static_cast<std::size_t>(list.pair_start[i]);
-            std::size_t h = 0, he = 0, ob = 0;
+            std::size_t q = static_cast<std::size_t>(list.pair_start[i]);
+            // Carry: the old owner is this particle (by id: its owned pairs are those with a
+            // larger partner id), or by slot whichever of the two had the smaller old slot.
+            // Where it is this particle, its old row is walked alongside (both by partner id).
+            std::size_t h = 0, he = 0, ob = 0, os = 0;
             if (carry) {
-              const auto os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(me)]);
+              os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(me)]);
               ob = static_cast<std::size_t>(old_pair_start[os]);
               he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
             }
-            for (std::size_t e = o; e < cnt; ++e) {
-              const std::size_t q = pb + (e - o);
+            auto mine = [&](std::size_t e) __attribute__((always_inline)) {
+              const std::int32_t slot = it[e].second;
               const std::int32_t partner = it[e].first;
-              list.pi[q] = static_cast<std::int32_t>(i);
-              list.pj[q] = it[e].second;
-              list.inc[base + e] = static_cast<std::int32_t>(2 * q);
+              const bool second = e < below;  // this particle has the larger id
+              list.pi[q] = second ? slot : si;
+              list.pj[q] = second ? si : slot;
+              list.partner_id[q] = partner;
+              list.inc[base + e] = static_cast<std::int32_t>(2 * q + (second ? 1 : 0));
               double d = 0.0;
-              while (h < he && old_id[static_cast<std::size_t>(old_pj[ob + h])] < partner) ++h;
-              if (h < he && old_id[static_cast<std::size_t>(old_pj[ob + h])] == partner) d = old_delta[ob + h];
+              if (carry) {
+                const auto ps = by_slot ? static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(partner)]) : 0;
+                if (!by_slot || ps > os) {
+                  while (h < he && old_partner_id[ob + h] < partner) ++h;
+                  if (h < he && old_partner_id[ob + h] == partner) d = old_delta[ob + h];
+                } else {
+                  d = old_delta_in_row(ps, me);
+                }
+              }
               list.delta[q] = d;
+              ++q;
+            };
+            if (cnt <= 64) {
+              for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
+            } else {
+              for (std::size_t e = 0; e < cnt; ++e)
+                if (by_slot ? it[e].second > si : e >= below) mine(e);
             }
             s.x_ref[i] = s.x[i];
             s.y_ref[i] = s.y[i];

@@ -3,14 +3,27 @@
 // Two views of the same neighbour set:
 // - the *full* list: every particle holds all its partners, sorted by the partner's id
 //   (not its storage slot), with no padding (no kernel runs SIMD over it);
-// - the *pair* list: every pair once, owned by its smaller id, grouped by owner slot
-//   and ascending partner id, padded at the end to the SIMD width.
+// - the *pair* list: every pair once, in the row of its *owner*, a row's pairs by
+//   ascending partner id, padded at the end to the SIMD width. A pair's two sides
+//   (pi, pj) are always (smaller id, larger id), whoever owns it, so the kernel computes
+//   every pair the same way whatever the storage order.
 // The pair kernel evaluates each pair once (exact Newton's third law, half the work of a
 // full list, no padding waste per particle) and writes its result to the pair's own
 // slot, so no two threads ever write the same memory. Each particle then sums its pairs
 // through `inc`, in the order of its full list, i.e. by partner id: the summation order
-// is canonical, independent of thread count, storage order, sort interval, skin and SIMD
-// width.
+// is canonical, independent of thread count, storage order, sort interval, skin, SIMD
+// width and owner rule.
+//
+// Two owner rules (ListPolicy::own_by_slot), with the same results to the bit:
+// - by id (the smaller id owns): a particle's owned pairs are the tail of its full list
+//   and contiguous in its row, so its sum reads them without an index. Fastest while
+//   the pair results stay in cache (the paper's 5000 disks).
+// - by slot (the smaller storage slot owns): a particle's pairs are all in its own row or
+//   in the rows of the slots before it, which the Morton order puts close by. Once the
+//   rows up to slot i are evaluated, particles up to i can be advanced: one thread then
+//   sweeps pair rows and particles together (runtime/engine.cpp), and reads each result
+//   back while it is still in cache. With ownership by id the partner-owned results lie
+//   anywhere in memory (ids follow the random placement), which costs at large N.
 //
 // A pair (i, j) is listed when d_ij < rc_ij + skin, with rc_ij = cutoff_factor (R_i+R_j)
 // when the attraction is on and R_i + R_j (contact only) when it is off. The list stays
@@ -45,6 +58,7 @@ struct ListPolicy {
   double skin = 0.0;
   double width = 0, height = 0;  // box, for the grid
   double r_max = 0;              // largest radius present
+  bool own_by_slot = false;      // the owner rule (see above)
 };
 
 struct NeighborList {
@@ -52,13 +66,17 @@ struct NeighborList {
   std::vector<std::int32_t> start;  // n + 1 offsets into j/inc
   std::vector<std::int32_t> count;  // real (unpadded) entries per particle
   avec<std::int32_t> j;             // partner slots
-  avec<std::int32_t> inc;           // pair of each entry: 2 * pair + (1 if this particle is its second)
+  avec<std::int32_t> inc;           // pair of each entry: 2 * pair + (1 if this particle is its pj side: the larger id)
   // Pair list.
   std::vector<std::int32_t> pair_start;  // n + 1: pairs owned by each slot (unpadded)
-  avec<std::int32_t> pi, pj;             // owner and partner slots; padding lanes (ghost, 0)
+  avec<std::int32_t> pi, pj;             // slots of the smaller and the larger id; padding lanes (ghost, 0)
   avec<double> delta;                    // tangential elongation per pair
+  // Per pair, the id of the side that is not its owner: what the next rebuild's history
+  // carry looks up in the owner's row.
+  std::vector<std::int32_t> partner_id;
+  bool by_slot = false;  // the owner rule it was built with
   // Last evaluation, three doubles per pair side by side (pair q at 3q): the force on the
-  // owner (x, y) and the tangential component. Interleaved, so that the finish pass, which
+  // pi side (x, y) and the tangential component. Interleaved, so that the finish pass, which
   // visits a particle's pairs in partner-id order (scattered q), touches one cache line
   // per pair instead of three.
   avec<double> pres;
@@ -88,13 +106,15 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
 struct NeighborScratch {
   // The previous list's pair arrays (swapped out at each rebuild) and slot <-> id maps.
   std::vector<std::int32_t> old_pair_start;
-  avec<std::int32_t> old_pj;
+  std::vector<std::int32_t> old_partner_id;
   avec<double> old_delta;
   std::vector<std::int32_t> old_id, old_slot_of_id;
   struct Block {
     std::vector<std::pair<std::int32_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see offs and NeighborList::count)
     std::vector<std::int32_t> offs;  // per particle: its first item
-    std::vector<std::int32_t> owns;  // per particle: index of its first owned item (partner id > own id)
+    std::vector<std::int32_t> below;  // per particle: how many partners have a smaller id (its first items)
+    std::vector<std::int32_t> nown;   // per particle: how many pairs it owns (partners in later slots)
+    std::vector<std::uint64_t> ownmask;  // per particle with at most 64 items: bit e set if it owns item e
     std::int64_t entries = 0, pairs = 0;  // full-list entries and owned pairs of the block
   };
   std::vector<Block> blocks;

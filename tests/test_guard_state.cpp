@@ -173,6 +173,32 @@ TEST_F(GuardState, PassesGuardPredictsTheGuardStop) {
   EXPECT_GT(over_stale, 0) << "some verdicts were given over a list due for a rebuild";
 }
 
+// By slot on one thread the pair phase runs inside the finish pass's sweep, so a pair
+// beyond the bound is found after some particles have already moved. The guard must
+// still name the state at the step's start: the same step, particles and numbers as
+// the two-phase step (owner by id), whose check ran before anything moved.
+TEST_F(GuardState, FusedSweepStopsAtTheSameStepWithTheSameMessage) {
+  const SceneConfig sc = load_scene((tmp_ / "collision.toml").string());
+  std::vector<std::string> messages;
+  std::vector<std::int64_t> steps;
+  for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot}) {
+    Simulation sim(sc, EngineOptions{1, false, owner});
+    ASSERT_EQ(sim.pairs_owned_by_slot(), owner == PairOwner::Slot);
+    try {
+      sim.run_steps(400);
+      FAIL() << "the collision should have stopped the run";
+    } catch (const SimulationError& e) {
+      EXPECT_EQ(e.details().kind, "pair_overlap");
+      messages.push_back(e.what());
+      steps.push_back(e.details().step);
+    }
+  }
+  ASSERT_EQ(messages.size(), 2u);
+  EXPECT_EQ(steps[1], steps[0]);
+  EXPECT_EQ(messages[1], messages[0]);
+  EXPECT_GT(steps[0], 150);
+}
+
 TEST_F(GuardState, UnstableTimeStepStopSavesAFiniteState) {
   // Forced past the check: two disks colliding with dt = 30 us (Omega dt = 3.35 > 2,
   // leapfrog unstable), as in test_pathological. In-process through run_scene.

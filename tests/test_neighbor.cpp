@@ -117,8 +117,10 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
   ASSERT_EQ(l.count.size(), s.n) << what;
   ASSERT_EQ(l.j.size(), static_cast<std::size_t>(l.start.back())) << what;
   ASSERT_EQ(l.inc.size(), l.j.size()) << what;
-  // Pair view: every listed pair exactly once, owned by the smaller id, and each full-list
-  // entry points at its pair from the right side.
+  // Pair view: every listed pair exactly once, in the row of its owner (the smaller slot
+  // or the smaller id, by the list's rule), its sides
+  // (pi, pj) = (smaller id, larger id), and each full-list entry points at its pair from
+  // the right side.
   ASSERT_EQ(l.pair_start.size(), s.n + 1) << what;
   ASSERT_EQ(l.pi.size() % simd::W, 0u) << what;
   ASSERT_EQ(l.delta.size(), l.pi.size()) << what;
@@ -130,11 +132,14 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
       const auto q = static_cast<std::size_t>(c >> 1);
       const auto partner = l.j[static_cast<std::size_t>(k)];
       ASSERT_LT(q, l.pairs()) << what;
-      const auto owner = (c & 1) ? partner : static_cast<std::int32_t>(i);
-      const auto other = (c & 1) ? static_cast<std::int32_t>(i) : partner;
-      ASSERT_EQ(l.pi[q], owner) << what << ": pair " << q;
-      ASSERT_EQ(l.pj[q], other) << what << ": pair " << q;
-      ASSERT_LT(s.id[static_cast<std::size_t>(owner)], s.id[static_cast<std::size_t>(other)]) << what;
+      const auto first = (c & 1) ? partner : static_cast<std::int32_t>(i);
+      const auto second = (c & 1) ? static_cast<std::int32_t>(i) : partner;
+      ASSERT_EQ(l.pi[q], first) << what << ": pair " << q;
+      ASSERT_EQ(l.pj[q], second) << what << ": pair " << q;
+      ASSERT_LT(s.id[static_cast<std::size_t>(first)], s.id[static_cast<std::size_t>(second)]) << what;
+      const auto owner = static_cast<std::size_t>(l.by_slot ? std::min(first, second) : first);
+      ASSERT_GE(q, static_cast<std::size_t>(l.pair_start[owner])) << what << ": pair " << q << " outside its owner's row";
+      ASSERT_LT(q, static_cast<std::size_t>(l.pair_start[owner + 1])) << what << ": pair " << q << " outside its owner's row";
     }
   }
   ASSERT_EQ(2 * l.pairs(), real_entries) << what;
@@ -177,13 +182,16 @@ TEST(Neighbor, DenseStateHasContacts) {
 }
 
 TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
+  for (const bool by_slot : {false, true})
   for (const bool attraction : {true, false})
     for (const double skin : {0.0, 0.5 * kUm, 2.0 * kUm})
       for (const bool resort : {false, true}) {
         const std::string what = std::string("attraction ") + (attraction ? "on" : "off") + ", skin " +
-                                 std::to_string(skin / kUm) + " um, resort " + (resort ? "yes" : "no");
+                                 std::to_string(skin / kUm) + " um, resort " + (resort ? "yes" : "no") +
+                                 (by_slot ? ", owner by slot" : ", owner by id");
         ParticleStore s = dense_store();
-        const ListPolicy p = policy_for(s, attraction, skin);
+        ListPolicy p = policy_for(s, attraction, skin);
+        p.own_by_slot = by_slot;
         NeighborList l;
         rebuild_neighbors(s, l, p, resort);
         const auto ref = reference_neighbors(s, p, skin);
@@ -512,10 +520,13 @@ std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> history_of(co
 }
 
 TEST(Neighbor, TangentialHistorySurvivesResort) {
+  for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot}) {
+  SCOPED_TRACE(owner == PairOwner::Id ? "owner by id" : "owner by slot");
   const SceneConfig sc = dense_scene();
   ASSERT_GT(sc.mu_s, 0.0);
   const auto init = agitated(sc, 0.01, 5);
-  Simulation sim(sc, init, EngineOptions{2, true});
+  Simulation sim(sc, init, EngineOptions{2, true, owner});
+  ASSERT_EQ(sim.pairs_owned_by_slot(), owner == PairOwner::Slot);
   ASSERT_TRUE(sim.effects().friction);
   sim.run_steps(300);
   const auto before = history_of(sim);
@@ -531,6 +542,7 @@ TEST(Neighbor, TangentialHistorySurvivesResort) {
   ParticleStore s = sim.store();
   NeighborList l = sim.neighbors();
   ListPolicy p = policy_for(s, sim.effects().attraction, sim.skin(), sc.width, sc.height);
+  p.own_by_slot = sim.pairs_owned_by_slot();
   rebuild_neighbors(s, l, p, true);
   std::size_t moved = 0;
   for (std::size_t k = 0; k < s.n; ++k) moved += s.id[k] != sim.store().id[k];
@@ -541,7 +553,7 @@ TEST(Neighbor, TangentialHistorySurvivesResort) {
   EXPECT_EQ(history_by_id(s, l), before);
 
   // Through the engine: a forced re-sort, then continuing, equals continuing without it.
-  Simulation other(sc, init, EngineOptions{2, true});
+  Simulation other(sc, init, EngineOptions{2, true, owner});
   other.run_steps(300);
   ASSERT_EQ(other.state_hash(), sim.state_hash());
   const std::size_t builds = sim.list_builds();
@@ -555,6 +567,45 @@ TEST(Neighbor, TangentialHistorySurvivesResort) {
   other.run_steps(150);
   EXPECT_EQ(sim.state_hash(), other.state_hash());
   EXPECT_FALSE(history_of(sim).empty());
+  }
+}
+
+// The owner rule changes where each pair's result lies and, by slot on one thread, runs
+// the pair phase and the finish pass as one sweep; the results must be the same bits:
+// with and without the attraction, on one and two threads, across forced re-sorts
+// (where pairs change owner by slot), and through a checkpoint restore.
+TEST(Neighbor, OwnerRuleAndFusedSweepChangeNoBit) {
+  for (const bool attraction : {false, true}) {
+    SCOPED_TRACE(attraction ? "attraction on" : "attraction off");
+    const SceneConfig sc = attraction ? dense_scene() : dense_scene({"attraction.epsilon_min=\"0 uJ\""});
+    const auto init = agitated(sc, 0.01, 5);
+    std::vector<std::uint64_t> hashes;
+    std::vector<std::vector<std::tuple<std::int64_t, std::int64_t, double>>> histories;
+    for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot})
+      for (const int threads : {1, 2}) {
+        Simulation sim(sc, init, EngineOptions{threads, true, owner});
+        ASSERT_EQ(sim.effects().attraction, attraction);
+        ASSERT_EQ(sim.pairs_owned_by_slot(), owner == PairOwner::Slot);
+        sim.run_steps(130);
+        sim.request_rebuild(true);
+        sim.run_steps(140);
+        // A restored copy continues on the other rule.
+        Simulation cont(sc, sim.save_state(), EngineOptions{threads, true, owner == PairOwner::Id ? PairOwner::Slot : PairOwner::Id});
+        sim.run_steps(130);
+        cont.run_steps(130);
+        EXPECT_EQ(cont.state_hash(), sim.state_hash()) << "restored on the other rule, threads " << threads;
+        hashes.push_back(sim.state_hash());
+        std::vector<std::tuple<std::int64_t, std::int64_t, double>> h;
+        for (const auto& e : sim.pair_history()) h.emplace_back(e.a, e.b, e.delta);
+        histories.push_back(h);
+      }
+    ASSERT_FALSE(histories[0].empty());
+    for (std::size_t k = 1; k < hashes.size(); ++k) {
+      EXPECT_EQ(hashes[k], hashes[0]) << "variant " << k << " (owner " << (k < 2 ? "id" : "slot") << ", threads "
+                                      << (k % 2 ? 2 : 1) << ")";
+      EXPECT_EQ(histories[k], histories[0]) << "variant " << k;
+    }
+  }
 }
 
 TEST(Neighbor, DeterministicModeIndependentOfSortIntervalAndSkin) {
