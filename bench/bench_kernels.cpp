@@ -228,6 +228,58 @@ void BM_Gather(benchmark::State& st) {
                                                       benchmark::Counter::kIsRate);
 }
 
+// The memory floor of the finish pass (docs/performance.md, session 8): per particle
+// it reads the 12 arrays the pass reads (x, y, v, omega, theta, R, m, 1/m, 1/I, the
+// reference position) and the 64-byte record, and writes the 6 state arrays and the
+// record back, with next to no arithmetic: 160 B read and 112 B written per particle.
+// Its time per particle against N shows how much of the finish pass's growth with N the
+// streaming alone forces, whatever the pass computes.
+void BM_StreamFinish(benchmark::State& st) {
+  const std::size_t n = static_cast<std::size_t>(st.range(0));
+  std::vector<avec<double>> a(12, avec<double>(n, 1.0));
+  avec<double> rec(8 * n, 1.0);
+  const double dt = 1e-6;
+  for (auto _ : st) {
+    double* __restrict x = a[0].data();
+    double* __restrict y = a[1].data();
+    double* __restrict vx = a[2].data();
+    double* __restrict vy = a[3].data();
+    double* __restrict om = a[4].data();
+    double* __restrict th = a[5].data();
+    const double* __restrict r = a[6].data();
+    const double* __restrict m = a[7].data();
+    const double* __restrict im = a[8].data();
+    const double* __restrict ii = a[9].data();
+    const double* __restrict xr = a[10].data();
+    const double* __restrict yr = a[11].data();
+    double* __restrict q = rec.data();
+    for (std::size_t i = 0; i < n; ++i) {
+      const double nvx = vx[i] + im[i] * dt, nvy = vy[i] - ii[i] * dt;
+      const double nx = x[i] + nvx * dt + 0.0 * xr[i], ny = y[i] + nvy * dt + 0.0 * yr[i];
+      const double nom = om[i] + q[8 * i + 7] * dt;
+      vx[i] = nvx;
+      vy[i] = nvy;
+      x[i] = nx;
+      y[i] = ny;
+      om[i] = nom;
+      th[i] += nom * dt;
+      double* qi = q + 8 * i;
+      qi[0] = nx;
+      qi[1] = ny;
+      qi[2] = nvx;
+      qi[3] = nvy;
+      qi[4] = r[i];
+      qi[5] = nom;
+      qi[6] = m[i];
+      qi[7] += 0.0;
+    }
+    benchmark::DoNotOptimize(rec.data());
+    benchmark::ClobberMemory();
+  }
+  st.counters["ns_per_particle"] = benchmark::Counter(static_cast<double>(st.iterations()) * static_cast<double>(n) * 1e-9,
+                                                       benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+}
+
 // Core-to-core round trip: two threads pass a token through one cache line, pinned to
 // CPUs 0 and 1. On the project's 2-core VM the host places the two vCPUs on the same
 // core complex at some times (about 85 ns) and on different ones at others (about
@@ -296,6 +348,7 @@ void BM_CoreToCore(benchmark::State& st) {
 
 BENCHMARK(BM_CoreToCore)->Unit(benchmark::kMicrosecond)->UseRealTime()->Iterations(20);
 BENCHMARK(BM_Gather)->Arg(4096)->Arg(65536)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_StreamFinish)->Arg(5000)->Arg(20000)->Arg(50000)->Arg(500000)->Arg(1000000)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_Effects)->Apply(variant_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_Step)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_PairKernel)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();

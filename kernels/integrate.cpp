@@ -130,12 +130,16 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       alignas(64) double sfx[8], sfy[8], stq[8];
       const __m512d r = _mm512_loadu_pd(rs + i);
       if (pairs) {
-        for (std::size_t l = 0; l < 8; ++l) {
-          const PairSum ps = sum_pairs_of(view, i + l);
-          sfx[l] = ps.fx;
-          sfy[l] = ps.fy;
-          stq[l] = ps.ft;
-        }
+        auto sums = [&](auto sum) __attribute__((always_inline)) {
+          for (std::size_t l = 0; l < 8; ++l) {
+            const PairSum ps = sum(view, i + l);
+            sfx[l] = ps.fx;
+            sfy[l] = ps.fy;
+            stq[l] = ps.ft;
+          }
+        };
+        if (view.by_slot) sums(sum_pairs_by_slot);
+        else sums(sum_pairs_by_id);
         _mm512_store_pd(stq, E::rotation ? _mm512_mul_pd(r, _mm512_load_pd(stq)) : zero);
       } else {
         _mm512_store_pd(sfx, _mm512_loadu_pd(fxs + i));

@@ -104,37 +104,61 @@ inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
 
 // The same sum with the three components side by side in one vector (fx, fy, ft, and an
 // unused lane): one lane-wise addition per entry, each lane the scalar loop's operation,
-// so the same bits. A pj-side entry adds (-fx, -fy, +ft): its sign bits flipped by an
-// xor with the mask that the entry's low bit picks. Each load also reads the double
-// after the entry's three (the next pair's, or the slot of slack at the end of pres)
-// into the unused lane. 12% off the finish pass of paper-mono-soft (docs/performance.md,
-// session 7).
-inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
+// so the same bits. A pj-side entry adds (-fx, -fy, +ft), its sign bits flipped by an
+// xor. Each load also reads the double after the entry's three (the next pair's, or the
+// slot of slack at the end of pres) into the unused lane. 12% off the finish pass of
+// paper-mono-soft (docs/performance.md, session 7). One function per owner rule, so
+// that the finish pass chooses once per block of particles, not per entry.
 #if defined(__AVX2__)
-  const double* pres = l.pres;
-  const auto [b, e, q0, q1] = pair_ranges(l, i);
-  const auto sign = static_cast<long long>(0x8000000000000000ull);
-  alignas(32) static constexpr long long flips[2][4] = {{0, 0, 0, 0}, {sign, sign, 0, 0}};
-  __m256d acc = _mm256_setzero_pd();
-  if (l.by_slot) {
-    for (std::size_t k = b; k < e; ++k) {
-      const auto c = static_cast<std::size_t>(l.inc[k]);
-      const __m256d flip = _mm256_castsi256_pd(_mm256_load_si256(reinterpret_cast<const __m256i*>(flips[c & 1])));
-      acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * (c >> 1)), flip));
-    }
-  } else {
-    // By id, [b, e) are all pj-side entries.
-    const __m256d flip = _mm256_castsi256_pd(_mm256_load_si256(reinterpret_cast<const __m256i*>(flips[1])));
-    for (std::size_t k = b; k < e; ++k)
-      acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1)), flip));
-  }
-  for (std::size_t q = q0; q < q1; ++q) acc = _mm256_add_pd(acc, _mm256_loadu_pd(pres + 3 * q));
+inline PairSum sum_out(__m256d acc) {
   alignas(32) double out[4];
   _mm256_store_pd(out, acc);
   return PairSum{out[0], out[1], out[2]};
+}
+inline __m256d sign_flip(std::size_t side) {
+  const auto sign = static_cast<long long>(0x8000000000000000ull);
+  alignas(32) static constexpr long long flips[2][4] = {{0, 0, 0, 0}, {sign, sign, 0, 0}};
+  return _mm256_castsi256_pd(_mm256_load_si256(reinterpret_cast<const __m256i*>(flips[side])));
+}
+#endif
+
+// Owner by id: the partner-owned entries through inc (all pj-side), then the owned
+// pairs, contiguous.
+inline PairSum sum_pairs_by_id(const PairSumView& l, std::size_t i) {
+#if defined(__AVX2__)
+  const double* pres = l.pres;
+  const auto b = static_cast<std::size_t>(l.start[i]);
+  const auto q0 = static_cast<std::size_t>(l.pair_start[i]), q1 = static_cast<std::size_t>(l.pair_start[i + 1]);
+  const std::size_t e = b + static_cast<std::size_t>(l.count[i]) - (q1 - q0);
+  const __m256d flip = sign_flip(1);
+  __m256d acc = _mm256_setzero_pd();
+  for (std::size_t k = b; k < e; ++k)
+    acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1)), flip));
+  for (std::size_t q = q0; q < q1; ++q) acc = _mm256_add_pd(acc, _mm256_loadu_pd(pres + 3 * q));
+  return sum_out(acc);
 #else
   return sum_pairs_of_scalar(l, i);
 #endif
+}
+
+// Owner by slot: every entry through inc, the sign by its low bit.
+inline PairSum sum_pairs_by_slot(const PairSumView& l, std::size_t i) {
+#if defined(__AVX2__)
+  const double* pres = l.pres;
+  const auto b = static_cast<std::size_t>(l.start[i]), e = b + static_cast<std::size_t>(l.count[i]);
+  __m256d acc = _mm256_setzero_pd();
+  for (std::size_t k = b; k < e; ++k) {
+    const auto c = static_cast<std::size_t>(l.inc[k]);
+    acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * (c >> 1)), sign_flip(c & 1)));
+  }
+  return sum_out(acc);
+#else
+  return sum_pairs_of_scalar(l, i);
+#endif
+}
+
+inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
+  return l.by_slot ? sum_pairs_by_slot(l, i) : sum_pairs_by_id(l, i);
 }
 
 inline PairSum sum_pairs_of(const NeighborList& l, std::size_t i) { return sum_pairs_of(PairSumView(l), i); }

@@ -446,12 +446,16 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       const auto c = static_cast<std::int32_t>(used - first);
       const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]));
       // The pairs this particle owns: partners in later slots.
-      std::int32_t own = 0;
-      std::uint64_t mask = 0;
-      for (std::int32_t e = 0; e < c; ++e) {
-        const bool mine = by_slot ? it[e].second > static_cast<std::int32_t>(i) : e >= below;
-        own += mine;
-        mask |= static_cast<std::uint64_t>(mine) << (e & 63);
+      std::int32_t own = c - below;  // by id: the items from `below` on
+      std::uint64_t mask = (below >= 64 ? 0 : ~0ull << below) & (c >= 64 ? ~0ull : (1ull << c) - 1ull);
+      if (by_slot) {
+        own = 0;
+        mask = 0;
+        for (std::int32_t e = 0; e < c; ++e) {
+          const bool mine = it[e].second > static_cast<std::int32_t>(i);
+          own += mine;
+          mask |= static_cast<std::uint64_t>(mine) << (e & 63);
+        }
       }
       out.ownmask[i - i0] = mask;
       out.offs[i - i0] = static_cast<std::int32_t>(first);
@@ -551,14 +555,18 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
                                                                 static_cast<std::size_t>(pos[bs]++)) +
                                                            (e < below ? 1 : 0));
           };
-          if (c <= 64) {
+          (void)below;
+          if (!by_slot) {
+            // By id these are the first `below` entries.
+            for (std::size_t e = 0; e < below; ++e) theirs(e);
+          } else if (c <= 64) {
             // The entries whose pair the partner owns, by the bits of the owned mask (no
             // branch on each entry's owner).
             const std::uint64_t all = c == 64 ? ~0ull : (1ull << c) - 1ull;
             for (std::uint64_t m = ~ab.ownmask[ak] & all; m != 0; m &= m - 1) theirs(static_cast<std::size_t>(__builtin_ctzll(m)));
           } else {
             for (std::size_t e = 0; e < c; ++e)
-              if (by_slot ? static_cast<std::size_t>(it[e].second) < a : e < below) theirs(e);
+              if (static_cast<std::size_t>(it[e].second) < a) theirs(e);
           }
         }
       },
@@ -606,11 +614,13 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
               list.delta[q] = d;
               ++q;
             };
-            if (cnt <= 64) {
+            if (!by_slot) {
+              for (std::size_t e = below; e < cnt; ++e) mine(e);  // by id: the tail
+            } else if (cnt <= 64) {
               for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
             } else {
               for (std::size_t e = 0; e < cnt; ++e)
-                if (by_slot ? it[e].second > si : e >= below) mine(e);
+                if (it[e].second > si) mine(e);
             }
             s.x_ref[i] = s.x[i];
             s.y_ref[i] = s.y[i];
