@@ -199,6 +199,32 @@ TEST_F(GuardState, FusedSweepStopsAtTheSameStepWithTheSameMessage) {
   EXPECT_GT(steps[0], 150);
 }
 
+// `run --pair-owner` reaches the engine, is recorded in summary.json, changes no bit of
+// the result, and a wrong value is refused with the allowed ones named.
+TEST_F(GuardState, PairOwnerOptionChangesNoBit) {
+  std::vector<std::string> hashes;
+  for (const std::string owner : {"id", "slot"}) {
+    const fs::path out = tmp_ / ("owner-" + owner);
+    const Cli r = run_cli({"run", "scenes/paper-mono-soft.toml", "--set", "particles.count=400", "--set",
+                           "run.duration=0.4 ms", "--threads", "1", "--pair-owner", owner, "--no-trajectory", "--quiet",
+                           "--out", out.string()},
+                          tmp_);
+    ASSERT_EQ(r.status, 0) << r.err;
+    const auto j = nlohmann::json::parse(slurp(out / "summary.json"));
+    EXPECT_EQ(j["neighbor"]["pair_owner"], owner);
+    // By slot one thread fuses the two phases; their split is still reported.
+    EXPECT_GT(j["phase_times_s"]["pair"].get<double>(), 0.0) << owner;
+    EXPECT_GT(j["phase_times_s"]["integrate"].get<double>(), 0.0) << owner;
+    hashes.push_back(j["state_hash"].get<std::string>());
+  }
+  EXPECT_EQ(hashes[1], hashes[0]);
+  const Cli bad = run_cli({"run", "scenes/paper-mono-soft.toml", "--pair-owner", "fastest", "--out", (tmp_ / "bad").string()}, tmp_);
+  EXPECT_NE(bad.status, 0);
+  EXPECT_NE(bad.err.find("--pair-owner"), std::string::npos) << bad.err;
+  EXPECT_NE(bad.err.find("slot"), std::string::npos) << bad.err;
+  EXPECT_FALSE(fs::exists(tmp_ / "bad" / "summary.json"));
+}
+
 TEST_F(GuardState, UnstableTimeStepStopSavesAFiniteState) {
   // Forced past the check: two disks colliding with dt = 30 us (Omega dt = 3.35 > 2,
   // leapfrog unstable), as in test_pathological. In-process through run_scene.
