@@ -247,8 +247,7 @@ inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, s
 
 // Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct), and
 // returns how many ids are below `me` (the partners that own the pair).
-// - up to 16 with AVX-512: the ids in one vector, an item's rank the popcount of one
-//   compare (below);
+// - up to 32 with AVX-512: sorting networks and bitonic merges in registers (below);
 // - up to 12 otherwise: insertion sort, the common contacts-only lists;
 // - up to 96 (the attraction's lists of about 30): each item's rank is the number of
 //   smaller ids, counted without branches over a contiguous copy of the ids (the compiler
@@ -269,25 +268,86 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
     return count_below(b, n, me);
   }
 #if defined(__AVX512F__)
-  if (n <= 16) {
-    // Up to 16 ids in one vector of 32-bit lanes: an item's rank is the popcount of one
-    // masked compare. No branch depends on the ids (insertion sort's mispredicted exits
-    // were most of the sort, 9% of a paper-mono-soft run).
+  if (n <= 32) {
+    // Up to 32 items, sorted in registers: each group of 8 by a sorting network (Knuth's
+    // 19 comparators in 6 layers), then the sorted groups merged pairwise (bitonic
+    // merges) into one run. Each in-register layer pairs every lane with its partner (a
+    // permute) and keeps the min in the lower lane, the max in the upper. The keys are
+    // the items with their halves swapped (id high, slot low), so unsigned 64-bit order
+    // is id order (ids are distinct and non-negative); unused lanes hold ~0 and sort
+    // last. No store and reload in between: the rank sort that this replaced wrote each
+    // item to its place on the stack and copied the run back, and that reload stalled
+    // on store forwarding (a third of the rebuild's per-particle phase in
+    // paper-mono-soft; the rank count below is still used beyond 32).
     static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
     const auto cnt = static_cast<unsigned>(n);
-    const __mmask8 lo = static_cast<__mmask8>(cnt >= 8 ? 0xFFu : (1u << cnt) - 1u);
-    const __mmask8 hi = static_cast<__mmask8>(cnt >= 16 ? 0xFFu : cnt > 8 ? (1u << (cnt - 8)) - 1u : 0u);
-    const __m512i a = _mm512_maskz_loadu_epi64(lo, b), c = _mm512_maskz_loadu_epi64(hi, b + 8);
-    // The pairs' first members (the ids) are the low halves of the 64-bit items.
-    const __m512i ids = _mm512_inserti64x4(_mm512_castsi256_si512(_mm512_cvtepi64_epi32(a)), _mm512_cvtepi64_epi32(c), 1);
-    const auto valid = static_cast<__mmask16>((1u << cnt) - 1u);
-    std::pair<std::int32_t, std::int32_t> tmp[16];
-    for (std::ptrdiff_t k = 0; k < n; ++k) {
-      const __mmask16 less = _mm512_mask_cmplt_epi32_mask(valid, ids, _mm512_set1_epi32(b[k].first));
-      tmp[__builtin_popcount(static_cast<unsigned>(less))] = b[k];
+    const unsigned nreg = cnt <= 8 ? 1 : cnt <= 16 ? 2 : 4;  // a power of two, for the merges
+    auto live_of = [&](unsigned r) {
+      const unsigned lo = 8 * r;
+      return static_cast<__mmask8>(cnt >= lo + 8 ? 0xFFu : cnt > lo ? (1u << (cnt - lo)) - 1u : 0u);
+    };
+    auto layer = [](__m512i& v, __m512i perm, __mmask8 upper) __attribute__((always_inline)) {
+      const __m512i w = _mm512_permutexvar_epi64(perm, v);
+      v = _mm512_mask_blend_epi64(upper, _mm512_min_epu64(v, w), _mm512_max_epu64(v, w));
+    };
+    auto clean8 = [&](__m512i& v) __attribute__((always_inline)) {  // a bitonic register, sorted
+      layer(v, _mm512_setr_epi64(4, 5, 6, 7, 0, 1, 2, 3), 0xF0);
+      layer(v, _mm512_setr_epi64(2, 3, 0, 1, 6, 7, 4, 5), 0xCC);
+      layer(v, _mm512_setr_epi64(1, 0, 3, 2, 5, 4, 7, 6), 0xAA);
+    };
+    __m512i v[4];
+    for (unsigned r = 0; r < nreg; ++r) {
+      const __mmask8 live = live_of(r);
+      const __m512i x = _mm512_mask_loadu_epi64(_mm512_set1_epi64(-1), live, b + 8 * r);
+      v[r] = _mm512_mask_ror_epi64(x, live, x, 32);  // (id, slot) -> key with the id high
+      layer(v[r], _mm512_setr_epi64(2, 3, 0, 1, 6, 7, 4, 5), 0xCC);  // (0,2) (1,3) (4,6) (5,7)
+      layer(v[r], _mm512_setr_epi64(4, 5, 6, 7, 0, 1, 2, 3), 0xF0);  // (0,4) (1,5) (2,6) (3,7)
+      layer(v[r], _mm512_setr_epi64(1, 0, 3, 2, 5, 4, 7, 6), 0xAA);  // (0,1) (2,3) (4,5) (6,7)
+      layer(v[r], _mm512_setr_epi64(0, 1, 4, 5, 2, 3, 6, 7), 0x30);  // (2,4) (3,5)
+      layer(v[r], _mm512_setr_epi64(0, 4, 2, 6, 1, 5, 3, 7), 0x50);  // (1,4) (3,6)
+      layer(v[r], _mm512_setr_epi64(0, 2, 1, 4, 3, 6, 5, 7), 0x54);  // (1,2) (3,4) (5,6)
     }
-    std::copy(tmp, tmp + n, b);
-    return __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi32_mask(valid, ids, _mm512_set1_epi32(me))));
+    // Merges the sorted runs v[o, o + k) and v[o + k, o + 2k) (k registers each): the
+    // first against the second reversed gives the smaller and the larger halves as two
+    // bitonic runs, which half-cleaners then sort (across registers, then within).
+    const __m512i reverse = _mm512_setr_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+    auto merge = [&](unsigned o, unsigned k) __attribute__((always_inline)) {
+      __m512i lo[2], hi[2];
+      for (unsigned i = 0; i < k; ++i) {
+        const __m512i x = v[o + i], y = _mm512_permutexvar_epi64(reverse, v[o + 2 * k - 1 - i]);
+        lo[i] = _mm512_min_epu64(x, y);
+        hi[i] = _mm512_max_epu64(x, y);
+      }
+      for (unsigned i = 0; i < k; ++i) {
+        v[o + i] = lo[i];
+        v[o + k + i] = hi[i];
+      }
+      for (unsigned h = 0; h < 2; ++h) {
+        __m512i* w = v + o + h * k;
+        if (k == 2) {
+          const __m512i x = _mm512_min_epu64(w[0], w[1]), y = _mm512_max_epu64(w[0], w[1]);
+          w[0] = x;
+          w[1] = y;
+        }
+        for (unsigned i = 0; i < k; ++i) clean8(w[i]);
+      }
+    };
+    if (nreg >= 2) merge(0, 1);
+    if (nreg == 4) {
+      merge(2, 1);
+      merge(0, 2);
+    }
+    const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
+    const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
+    std::int32_t below = 0;
+    for (unsigned r = 0; r < nreg; ++r) {
+      const __mmask8 live = live_of(r);
+      const __m512i items = _mm512_ror_epi64(v[r], 32);  // back to (id, slot)
+      _mm512_mask_storeu_epi64(b + 8 * r, live, items);
+      // The ids (low halves) below `me`: the partners that own the pair.
+      below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
+    }
+    return below;
   }
 #endif
   if (n > 12) {
