@@ -84,9 +84,10 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     }
     return over;
   };
-  // The fused sweep: before particle i - 1 is advanced, every batch holding a pair of rows
-  // below i is evaluated. Batches go out in runs that also cover the next kAhead
-  // particles' rows, so that the kernel's call and set-up are paid once per run.
+  // The fused sweep: sweep_to(i) evaluates every batch not yet done that holds a pair of
+  // the rows below i, before particles up to i - 1 are advanced. Batches go out in runs
+  // that also cover the next kAhead particles' rows, so that the kernel's call and
+  // set-up are paid once per run.
   constexpr std::size_t kAhead = 64;
   const PairKernelFn sweep_fn = p.sweep_fn;
   std::size_t swept = p.sweep_b0;
