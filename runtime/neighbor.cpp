@@ -615,7 +615,6 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
                                                                 static_cast<std::size_t>(pos[bs]++)) +
                                                            (e < below ? 1 : 0));
           };
-          (void)below;
           if (!by_slot) {
             // By id these are the first `below` entries.
             for (std::size_t e = 0; e < below; ++e) theirs(e);
