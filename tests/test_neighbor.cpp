@@ -207,6 +207,46 @@ TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
       }
 }
 
+// Every length of a particle's list, 0 to 40, through every path of the rebuild's
+// candidate sort (the register networks for up to 8, 16 and 32 items, the rank count
+// beyond): a 2 um disk with k tiny disks on a ring inside its reach, the ids shuffled
+// against the ring's order (so the grid hands the candidates over out of id order),
+// on both owner rules, with and without a re-sort.
+TEST(Neighbor, EveryListLengthComesOutSortedAndComplete) {
+  for (std::size_t k = 0; k <= 40; ++k)
+    for (const bool by_slot : {false, true})
+      for (const bool resort : {false, true}) {
+        const std::string what = std::to_string(k) + " ring disks" + (by_slot ? ", owner by slot" : ", owner by id") +
+                                 (resort ? ", re-sorted" : "");
+        ParticleStore s;
+        s.resize(k + 1);
+        std::vector<std::size_t> slot_of(k + 1);
+        for (std::size_t q = 0; q <= k; ++q) slot_of[q] = q;
+        SplitMix64 g(11 + k);
+        for (std::size_t q = k; q > 1; --q) std::swap(slot_of[q], slot_of[1 + g.next() % q]);  // slot 0: the centre
+        for (std::size_t q = 0; q <= k; ++q) {
+          const std::size_t i = slot_of[q];
+          const double a = 2.0 * 3.141592653589793 * static_cast<double>(q) / static_cast<double>(std::max<std::size_t>(k, 1));
+          s.x[i] = q == 0 ? 100 * kUm : 100 * kUm + 2.4 * kUm * std::cos(a);
+          s.y[i] = q == 0 ? 100 * kUm : 100 * kUm + 2.4 * kUm * std::sin(a);
+          s.r[i] = q == 0 ? 2.0 * kUm : 0.05 * kUm;
+          s.m[i] = 1.0;
+          s.inv_m[i] = 1.0;
+          s.inv_I[i] = 1.0;
+        }
+        s.set_ghost();
+        ListPolicy p = policy_for(s, false, 0.5 * kUm);
+        p.own_by_slot = by_slot;
+        NeighborList l;
+        rebuild_neighbors(s, l, p, resort);
+        const auto ref = reference_neighbors(s, p, 0.5 * kUm);
+        std::size_t centre = 0;
+        while (s.id[centre] != 0) ++centre;
+        ASSERT_EQ(ref[centre].size(), k) << what;
+        expect_list_equals(s, l, ref, what);
+      }
+}
+
 TEST(Neighbor, AttractionCutoffIsThreeTimesTheRadiusSum) {
   // With the attraction on, pairs out to 3 (R_i + R_j) are listed; off, only contacts.
   ParticleStore s = dense_store();
