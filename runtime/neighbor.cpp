@@ -496,7 +496,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     out.offs.resize(i1 - i0);
     out.below.resize(i1 - i0);
     out.nown.resize(i1 - i0);
-    out.ownmask.resize(i1 - i0);
+    if (by_slot) out.ownmask.resize(i1 - i0);  // read only by the slot rule
     std::size_t used = 0;  // out.items is a grow-only buffer: entries [0, used) are this block's
     std::int64_t entries = 0, pairs = 0;
     for (std::size_t i = i0; i < i1; ++i) {
@@ -506,18 +506,17 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       const auto c = static_cast<std::int32_t>(used - first);
       const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]));
       // The pairs this particle owns: partners in later slots.
-      std::int32_t own = c - below;  // by id: the items from `below` on
-      std::uint64_t mask = (below >= 64 ? 0 : ~0ull << below) & (c >= 64 ? ~0ull : (1ull << c) - 1ull);
+      std::int32_t own = c - below;  // by id: the items from `below` on (no mask needed)
       if (by_slot) {
         own = 0;
-        mask = 0;
+        std::uint64_t mask = 0;
         for (std::int32_t e = 0; e < c; ++e) {
           const bool mine = it[e].second > static_cast<std::int32_t>(i);
           own += mine;
           mask |= static_cast<std::uint64_t>(mine) << (e & 63);
         }
+        out.ownmask[i - i0] = mask;
       }
-      out.ownmask[i - i0] = mask;
       out.offs[i - i0] = static_cast<std::int32_t>(first);
       out.below[i - i0] = below;
       out.nown[i - i0] = own;

@@ -114,7 +114,7 @@ struct NeighborScratch {
     std::vector<std::int32_t> offs;  // per particle: its first item
     std::vector<std::int32_t> below;  // per particle: how many partners have a smaller id (its first items)
     std::vector<std::int32_t> nown;   // per particle: how many pairs it owns (partners in later slots)
-    std::vector<std::uint64_t> ownmask;  // per particle with at most 64 items: bit e set if it owns item e
+    std::vector<std::uint64_t> ownmask;  // owner by slot, per particle with at most 64 items: bit e set if it owns item e
     std::int64_t entries = 0, pairs = 0;  // full-list entries and owned pairs of the block
   };
   std::vector<Block> blocks;
