@@ -64,35 +64,110 @@ inline int class_of(double r, double rmin, int ncl) {
   return std::min(ncl - 1, std::max(0, k));
 }
 
+// The smallest and largest radius, and (`box`) the bounding box of the finite
+// positions, over v[0, n). Eight independent lanes: as one chain of dependent min and
+// max (std::min on doubles does not vectorize) the radius range alone was a third of
+// make_search. Min and max are exact, so the lanes give the same values.
+struct Range {
+  double rmin = 0, rmax = 0;
+  double x0 = 1e300, x1 = -1e300, y0 = 1e300, y1 = -1e300;
+};
+Range ranges(const ParticleStore& s, bool box) {
+  Range out;
+  const std::size_t n = s.n;
+  if (n == 0) return out;
+  const double *r = s.r.data(), *x = s.x.data(), *y = s.y.data();
+  double lo[8], hi[8], ax0[8], ax1[8], ay0[8], ay1[8];
+  for (int l = 0; l < 8; ++l) {
+    lo[l] = hi[l] = r[0];
+    ax0[l] = ay0[l] = 1e300;
+    ax1[l] = ay1[l] = -1e300;
+  }
+  std::size_t i = 0;
+  for (; i + 8 <= n; i += 8)
+    for (int l = 0; l < 8; ++l) {
+      const double v = r[i + l];
+      lo[l] = v < lo[l] ? v : lo[l];
+      hi[l] = v > hi[l] ? v : hi[l];
+    }
+  for (; i < n; ++i) {
+    lo[0] = r[i] < lo[0] ? r[i] : lo[0];
+    hi[0] = r[i] > hi[0] ? r[i] : hi[0];
+  }
+  if (box) {
+    // Non-finite positions are left out (the engine's guard catches them): for them the
+    // comparisons are false, and an infinity is masked by its finite partner test.
+    auto take = [&](int l, double xv, double yv) __attribute__((always_inline)) {
+      const bool ok = std::isfinite(xv) && std::isfinite(yv);
+      ax0[l] = ok && xv < ax0[l] ? xv : ax0[l];
+      ax1[l] = ok && xv > ax1[l] ? xv : ax1[l];
+      ay0[l] = ok && yv < ay0[l] ? yv : ay0[l];
+      ay1[l] = ok && yv > ay1[l] ? yv : ay1[l];
+    };
+    std::size_t k = 0;
+    for (; k + 8 <= n; k += 8)
+      for (int l = 0; l < 8; ++l) take(l, x[k + l], y[k + l]);
+    for (; k < n; ++k) take(0, x[k], y[k]);
+  }
+  out.rmin = lo[0];
+  out.rmax = hi[0];
+  for (int l = 0; l < 8; ++l) {
+    out.rmin = std::min(out.rmin, lo[l]);
+    out.rmax = std::max(out.rmax, hi[l]);
+    out.x0 = std::min(out.x0, ax0[l]);
+    out.x1 = std::max(out.x1, ax1[l]);
+    out.y0 = std::min(out.y0, ay0[l]);
+    out.y1 = std::max(out.y1, ay1[l]);
+  }
+  return out;
+}
+
 Search make_search(const ParticleStore& s, const ListPolicy& p) {
   Search se;
   const std::size_t n = s.n;
   double rmin = 0, rmax = 0;
-  if (n) {
-    rmin = rmax = s.r[0];
-    for (std::size_t i = 1; i < n; ++i) {
-      rmin = std::min(rmin, s.r[i]);
-      rmax = std::max(rmax, s.r[i]);
-    }
+  double mx0 = 0, mx1 = 0, my0 = 0, my1 = 0;
+  bool one_class = true;
+  {
+    const Range rg = ranges(s, false);
+    rmin = rg.rmin;
+    rmax = rg.rmax;
   }
   se.rmin = rmin;
   se.nclasses = rmin > 0 ? std::min(kMaxClasses, 1 + static_cast<int>(std::floor(std::log2(rmax / rmin)))) : 1;
+  one_class = se.nclasses == 1;
+  if (one_class) {
+    // One class (monosized, or radii within 2x): its box is the lanes' box.
+    const Range rg = ranges(s, true);
+    mx0 = rg.x0;
+    mx1 = rg.x1;
+    my0 = rg.y0;
+    my1 = rg.y1;
+  }
   se.grids.resize(static_cast<std::size_t>(se.nclasses));
-  std::vector<std::int32_t> cls(n);
+  std::vector<std::int32_t> cls(n, 0);
   std::vector<double> bx0(se.grids.size(), 1e300), by0(se.grids.size(), 1e300), bx1(se.grids.size(), -1e300),
       by1(se.grids.size(), -1e300);
-  for (std::size_t i = 0; i < n; ++i) {
-    const int k = class_of(s.r[i], rmin, se.nclasses);
-    cls[i] = k;
-    auto& g = se.grids[static_cast<std::size_t>(k)];
-    g.rmax = std::max(g.rmax, s.r[i]);
-    const auto kk = static_cast<std::size_t>(k);
-    // Bounding box of the finite positions (non-finite ones are caught by the engine's guard).
-    if (std::isfinite(s.x[i]) && std::isfinite(s.y[i])) {
-      bx0[kk] = std::min(bx0[kk], s.x[i]);
-      bx1[kk] = std::max(bx1[kk], s.x[i]);
-      by0[kk] = std::min(by0[kk], s.y[i]);
-      by1[kk] = std::max(by1[kk], s.y[i]);
+  if (one_class) {
+    se.grids[0].rmax = rmax;
+    bx0[0] = mx0;
+    bx1[0] = mx1;
+    by0[0] = my0;
+    by1[0] = my1;
+  } else {
+    for (std::size_t i = 0; i < n; ++i) {
+      const int k = class_of(s.r[i], rmin, se.nclasses);
+      cls[i] = k;
+      auto& g = se.grids[static_cast<std::size_t>(k)];
+      g.rmax = std::max(g.rmax, s.r[i]);
+      const auto kk = static_cast<std::size_t>(k);
+      // Bounding box of the finite positions (non-finite ones are caught by the engine's guard).
+      if (std::isfinite(s.x[i]) && std::isfinite(s.y[i])) {
+        bx0[kk] = std::min(bx0[kk], s.x[i]);
+        bx1[kk] = std::max(bx1[kk], s.x[i]);
+        by0[kk] = std::min(by0[kk], s.y[i]);
+        by1[kk] = std::max(by1[kk], s.y[i]);
+      }
     }
   }
   for (std::size_t k = 0; k < se.grids.size(); ++k) {
@@ -414,8 +489,7 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
   // Cells of half the smallest pair's list cutoff, half the cell of the finest class
   // grid: the Z-order of the finer cells refines the coarser one, so a grid cell's
   // particles still sit close together in memory (positions outside the box are clamped).
-  double rmin = s.n ? s.r[0] : 0.0;
-  for (std::size_t i = 1; i < s.n; ++i) rmin = std::min(rmin, s.r[i]);
+  const double rmin = ranges(s, false).rmin;
   const double c = std::max(0.5 * pair_cut(p, 2.0 * rmin), 1e-300);
   const int nx = std::min(1 << 16, std::max(1, static_cast<int>(p.width / c) + 1));
   const int ny = std::min(1 << 16, std::max(1, static_cast<int>(p.height / c) + 1));
