@@ -764,7 +764,8 @@ std::size_t Simulation::memory_bytes() const {
   const NeighborList& l = list_;
   t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres);
   const NeighborScratch& c = scratch_;
-  t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.old_id) + b(c.old_slot_of_id) + b(c.ebase) + b(c.pbase);
+  t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.old_id) + b(c.old_slot_of_id) + b(c.ebase) + b(c.pbase) +
+       b(c.pos);
   for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask);
   return t;
 }

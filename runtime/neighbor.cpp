@@ -9,6 +9,7 @@
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_invoke.h>
 
 #include "kernels/simd.hpp"
 
@@ -332,26 +333,6 @@ inline std::int32_t count_below(const std::pair<std::int32_t, std::int32_t>* b, 
   std::int32_t c = 0;  // a short run: counted, no branches
   for (std::ptrdiff_t k = 0; k < n; ++k) c += b[k].first < me;
   return c;
-}
-
-// The index of `me` in a partner's list sorted by id, which holds it: the number of
-// the list's ids below `me`. With AVX-512 eight items per compare (the common contacts'
-// lists fit one).
-inline std::int32_t partner_rank(const std::pair<std::int32_t, std::int32_t>* b, std::int32_t n, std::int32_t me) {
-#if defined(__AVX512F__)
-  const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
-  const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
-  std::int32_t c = 0;
-  for (std::int32_t k = 0; k < n; k += 8) {
-    const std::int32_t left = n - k;
-    const auto live = static_cast<__mmask8>(left >= 8 ? 0xFFu : (1u << left) - 1u);
-    const __m512i items = _mm512_maskz_loadu_epi64(live, b + k);
-    c += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
-  }
-  return c;
-#else
-  return count_below(b, n, me);
-#endif
 }
 
 inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
@@ -682,76 +663,102 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     return 0.0;
   };
 
-  // Full list and owned pairs, with the carried history. Each owner writes its pairs, its
-  // own entries, its reference position, and for each pair the partner's entry: that
-  // entry's index in the partner's list is the number of the partner's partners with a
-  // smaller id than the owner (its list is sorted by id), counted without a search
-  // (partner_rank). Every entry is written exactly once, by the owner of its pair.
-  // Until session 9 a serial visit of the particles in id order (a running position
-  // per owner) wrote the partner-owned entries beside a parallel fill of the rest: it
-  // was about 40% of this phase on one thread and no faster on two.
-  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
-    const BlockOut& in = blocks[b];
-    const std::size_t i0 = b * kBlock;
-    for (std::size_t k = 0; k < in.nown.size(); ++k) {
-      const std::size_t i = i0 + k;
-      const auto* it = in.items.data() + in.offs[k];
-      const auto base = static_cast<std::size_t>(list.start[i]);
-      const auto cnt = static_cast<std::size_t>(list.count[i]);
-      const auto below = static_cast<std::size_t>(in.below[k]);
-      const auto me = static_cast<std::int32_t>(s.id[i]);
-      const auto si = static_cast<std::int32_t>(i);
-      for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = it[e].second;
-      std::size_t q = static_cast<std::size_t>(list.pair_start[i]);
-      // Carry: the old owner is this particle (by id: its owned pairs are those with a
-      // larger partner id), or by slot whichever of the two had the smaller old slot.
-      // Where it is this particle, its old row is walked alongside (both by partner id).
-      std::size_t h = 0, he = 0, ob = 0, os = 0;
-      if (carry) {
-        os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(me)]);
-        ob = static_cast<std::size_t>(old_pair_start[os]);
-        he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
-      }
-      auto mine = [&](std::size_t e) __attribute__((always_inline)) {
-        const std::int32_t slot = it[e].second;
-        const std::int32_t partner = it[e].first;
-        const bool second = e < below;  // this particle has the larger id
-        list.pi[q] = second ? slot : si;
-        list.pj[q] = second ? si : slot;
-        list.partner_id[q] = partner;
-        list.inc[base + e] = static_cast<std::int32_t>(2 * q + (second ? 1 : 0));
-        {  // the partner's entry: the other side of the pair
-          const auto ps = static_cast<std::size_t>(slot);
-          const BlockOut& pb = blocks[ps / kBlock];
-          const auto* pit = pb.items.data() + pb.offs[ps % kBlock];
-          const auto e2 = static_cast<std::size_t>(partner_rank(pit, list.count[ps], me));
-          list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = static_cast<std::int32_t>(2 * q + (second ? 0 : 1));
-        }
-        double d = 0.0;
-        if (carry) {
-          const auto ps = by_slot ? static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(partner)]) : 0;
-          if (!by_slot || ps > os) {
-            while (h < he && old_partner_id[ob + h] < partner) ++h;
-            if (h < he && old_partner_id[ob + h] == partner) d = old_delta[ob + h];
+  // Full list and owned pairs, with the carried history: each particle writes only its
+  // own entries, pairs and reference position. Alongside it, one task fills the entries
+  // whose pair a partner owns (a partner in an earlier slot). Row b holds its pairs by
+  // ascending partner id, so visiting the particles in ascending id hands every owner its
+  // pairs in row order: a running position per owner suffices, no search. That visit is
+  // serial, but it reads only the candidates and the offsets, so it runs while the other
+  // threads fill the list (a parallel version, which searched the partner's pairs for
+  // each entry, cost 2.7x as much).
+  auto& pos = scratch.pos;
+  pos.assign(n, 0);
+  tbb::parallel_invoke(
+      [&] {
+        for (std::size_t k = 0; k < n; ++k) {
+          const auto a = static_cast<std::size_t>(s.slot_of_id[k]);
+          const BlockOut& ab = blocks[a / kBlock];
+          const std::size_t ak = a % kBlock;
+          const auto* it = ab.items.data() + ab.offs[ak];
+          const auto c = static_cast<std::size_t>(list.count[a]), below = static_cast<std::size_t>(ab.below[ak]);
+          const auto base = static_cast<std::size_t>(list.start[a]);
+          auto theirs = [&](std::size_t e) __attribute__((always_inline)) {
+            const auto bs = static_cast<std::size_t>(it[e].second);
+            list.inc[base + e] = static_cast<std::int32_t>(2 * (static_cast<std::size_t>(list.pair_start[bs]) +
+                                                                static_cast<std::size_t>(pos[bs]++)) +
+                                                           (e < below ? 1 : 0));
+          };
+          if (!by_slot) {
+            // By id these are the first `below` entries.
+            for (std::size_t e = 0; e < below; ++e) theirs(e);
+          } else if (c <= 64) {
+            // The entries whose pair the partner owns, by the bits of the owned mask (no
+            // branch on each entry's owner).
+            const std::uint64_t all = c == 64 ? ~0ull : (1ull << c) - 1ull;
+            for (std::uint64_t m = ~ab.ownmask[ak] & all; m != 0; m &= m - 1) theirs(static_cast<std::size_t>(__builtin_ctzll(m)));
           } else {
-            d = old_delta_in_row(ps, me);
+            for (std::size_t e = 0; e < c; ++e)
+              if (static_cast<std::size_t>(it[e].second) < a) theirs(e);
           }
         }
-        list.delta[q] = d;
-        ++q;
-      };
-      if (!by_slot) {
-        for (std::size_t e = below; e < cnt; ++e) mine(e);  // by id: the tail
-      } else if (cnt <= 64) {
-        for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
-      } else {
-        for (std::size_t e = 0; e < cnt; ++e)
-          if (it[e].second > si) mine(e);
-      }
-      s.x_ref[i] = s.x[i];
-      s.y_ref[i] = s.y[i];
-    }
-  });
+      },
+      [&] {
+        tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+          const BlockOut& in = blocks[b];
+          const std::size_t i0 = b * kBlock;
+          for (std::size_t k = 0; k < in.nown.size(); ++k) {
+            const std::size_t i = i0 + k;
+            const auto* it = in.items.data() + in.offs[k];
+            const auto base = static_cast<std::size_t>(list.start[i]);
+            const auto cnt = static_cast<std::size_t>(list.count[i]);
+            const auto below = static_cast<std::size_t>(in.below[k]);
+            const auto me = static_cast<std::int32_t>(s.id[i]);
+            const auto si = static_cast<std::int32_t>(i);
+            for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = it[e].second;
+            std::size_t q = static_cast<std::size_t>(list.pair_start[i]);
+            // Carry: the old owner is this particle (by id: its owned pairs are those with a
+            // larger partner id), or by slot whichever of the two had the smaller old slot.
+            // Where it is this particle, its old row is walked alongside (both by partner id).
+            std::size_t h = 0, he = 0, ob = 0, os = 0;
+            if (carry) {
+              os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(me)]);
+              ob = static_cast<std::size_t>(old_pair_start[os]);
+              he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
+            }
+            auto mine = [&](std::size_t e) __attribute__((always_inline)) {
+              const std::int32_t slot = it[e].second;
+              const std::int32_t partner = it[e].first;
+              const bool second = e < below;  // this particle has the larger id
+              list.pi[q] = second ? slot : si;
+              list.pj[q] = second ? si : slot;
+              list.partner_id[q] = partner;
+              list.inc[base + e] = static_cast<std::int32_t>(2 * q + (second ? 1 : 0));
+              double d = 0.0;
+              if (carry) {
+                const auto ps = by_slot ? static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(partner)]) : 0;
+                if (!by_slot || ps > os) {
+                  while (h < he && old_partner_id[ob + h] < partner) ++h;
+                  if (h < he && old_partner_id[ob + h] == partner) d = old_delta[ob + h];
+                } else {
+                  d = old_delta_in_row(ps, me);
+                }
+              }
+              list.delta[q] = d;
+              ++q;
+            };
+            if (!by_slot) {
+              for (std::size_t e = below; e < cnt; ++e) mine(e);  // by id: the tail
+            } else if (cnt <= 64) {
+              for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
+            } else {
+              for (std::size_t e = 0; e < cnt; ++e)
+                if (it[e].second > si) mine(e);
+            }
+            s.x_ref[i] = s.x[i];
+            s.y_ref[i] = s.y[i];
+          }
+        });
+      });
   // A pair with history that dropped out of the list had separated (its delta would be
   // reset at the next evaluation anyway), so nothing is lost.
   ++list.builds;

@@ -119,6 +119,7 @@ struct NeighborScratch {
   };
   std::vector<Block> blocks;
   std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
+  std::vector<std::int32_t> pos;
 };
 
 // Rebuilds `list` for the current positions (history carried over by id pairs) and
