@@ -312,6 +312,7 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
 void Simulation::rebuild() {
   const bool resort = force_resort_ || builds_since_sort_ + 1 >= static_cast<std::size_t>(std::max(1, scene_.sort_every));
   const auto t0 = Clock::now();
+  scratch_.parts = part_;  // the ranges of the last build: which thread advances which particles
   arena_->execute([&] { rebuild_neighbors(store_, list_, policy_, resort, scratch_); });
   times_.neighbor += since(t0);
   builds_since_sort_ = resort ? 0 : builds_since_sort_ + 1;
@@ -325,25 +326,64 @@ void Simulation::update_parts() {
   // particles). A thread then reads, in each phase, what it wrote in the previous one:
   // on this project's 2-core VM a cache line written by the other core costs about
   // 200 ns to fetch (docs/performance.md, "Two threads"), and TBB's dynamic chunks moved
-  // most lines between the cores at every phase. The ranges balance the pairs plus half
-  // a pair's worth per particle (the finish pass's share). Which thread runs which range
-  // never changes a result: every pair and every particle is computed the same way.
+  // most lines between the cores at every phase. Which thread runs which range never
+  // changes a result: every pair and every particle is computed the same way.
+  //
+  // The ranges balance the threads' *measured* costs. Each thread's busy time in the
+  // two phases since the last partition, divided by the pairs and particles it had,
+  // gives its cost per pair and per particle (smoothed over partitions). A range's
+  // predicted time on thread t is then per_pair_t x its pairs + per_particle_t x its
+  // particles, and the cuts make the largest prediction as small as possible. This
+  // follows both the scene (a falling region has particles but few pairs) and the
+  // vCPUs, whose speeds differ by up to 45% on this VM for minutes at a time (a fixed
+  // weight left the faster core idle at every barrier). Before any measurement: 2 units
+  // per pair and 1 per particle, the weights of sessions 6-8.
   const std::size_t n = store_.n;
   const auto T = static_cast<std::size_t>(threads_);
+  load_.resize(T);
+  for (auto& l : load_) {
+    if (l.pairs > 0 && l.particles > 0 && l.pair_s > 0 && l.fin_s > 0) {
+      const double pp = l.pair_s / l.pairs, pq = l.fin_s / l.particles;
+      l.per_pair = l.per_pair > 0 ? 0.5 * (l.per_pair + pp) : pp;
+      l.per_particle = l.per_particle > 0 ? 0.5 * (l.per_particle + pq) : pq;
+    }
+    l.pair_s = l.fin_s = l.pairs = l.particles = 0;
+  }
+  bool measured = true;
+  for (const auto& l : load_) measured = measured && l.per_pair > 0 && l.per_particle > 0;
+  auto cost = [&](std::size_t t, std::size_t a, std::size_t b) {
+    const double pairs = static_cast<double>(list_.pair_start[b] - list_.pair_start[a]);
+    const double parts = static_cast<double>(b - a);
+    return measured ? load_[t].per_pair * pairs + load_[t].per_particle * parts : 2.0 * pairs + parts;
+  };
   part_.assign(T + 1, n);
   part_[0] = 0;
-  auto weight = [&](std::size_t i) { return 2.0 * list_.pair_start[i] + static_cast<double>(i); };
-  const double total = weight(n);
-  for (std::size_t t = 1; t < T; ++t) {
-    // The first particle at which the weight reaches t/T of the total (binary search).
-    std::size_t lo = part_[t - 1], hi = n;
-    const double goal = total * static_cast<double>(t) / static_cast<double>(T);
-    while (lo < hi) {
-      const std::size_t m = lo + (hi - lo) / 2;
-      if (weight(m) < goal) lo = m + 1;
-      else hi = m;
+  if (T > 1 && n > 0) {
+    // The smallest bound C on every thread's predicted time for which taking, thread by
+    // thread, the longest range within C covers all particles (bisection on C).
+    auto fill = [&](double c) {
+      std::size_t a = 0;
+      for (std::size_t t = 0; t + 1 < T; ++t) {
+        std::size_t lo = a, hi = n;  // the last b with cost(t, a, b) <= c
+        while (lo < hi) {
+          const std::size_t m = lo + (hi - lo + 1) / 2;
+          if (cost(t, a, m) <= c) lo = m;
+          else hi = m - 1;
+        }
+        part_[t + 1] = lo;
+        a = lo;
+      }
+      return cost(T - 1, a, n) <= c;
+    };
+    double hi = 0;
+    for (std::size_t t = 0; t < T; ++t) hi = std::max(hi, cost(t, 0, n));
+    double lo = 0;
+    for (int it = 0; it < 60 && hi - lo > 1e-9 * hi; ++it) {
+      const double mid = 0.5 * (lo + hi);
+      if (fill(mid)) hi = mid;
+      else lo = mid;
     }
-    part_[t] = lo;
+    fill(hi);
   }
   parts_built_ = list_.builds;
 }
@@ -398,8 +438,11 @@ void Simulation::step() {
       arena_->execute([&] {
         tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
           for (std::size_t t = r.begin(); t < r.end(); ++t) {
+            const auto c0 = Clock::now();
             const std::size_t b0 = batch_of(t), b1 = batch_of(t + 1);
             if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
+            load_[t].pair_s += since(c0);
+            load_[t].pairs += static_cast<double>(list_.pair_start[part_[t + 1]] - list_.pair_start[part_[t]]);
           }
         }, tbb::static_partitioner());
       });
@@ -415,8 +458,12 @@ void Simulation::step() {
       part_motion_.assign(T, kernels::Motion{});
       arena_->execute([&] {
         tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-          for (std::size_t t = r.begin(); t < r.end(); ++t)
+          for (std::size_t t = r.begin(); t < r.end(); ++t) {
+            const auto c0 = Clock::now();
             part_motion_[t] = finish_fn_(store_, step_params_, part_[t], part_[t + 1]);
+            load_[t].fin_s += since(c0);
+            load_[t].particles += static_cast<double>(part_[t + 1] - part_[t]);
+          }
         }, tbb::static_partitioner());
       });
       for (const auto& m : part_motion_) motion = kernels::Motion::combine(motion, m);
@@ -526,6 +573,27 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
   // depend on the split: the larger ratio wins, ties go to the smaller ids.
   auto better = &Simulation::better;
   Worst wp, ww;
+  // Each thread scans the pairs and particles of its own range (the step's partition,
+  // update_parts): a scan by TBB's chunks read lines that the other core then had to
+  // take back before its next write.
+  const std::size_t T = static_cast<std::size_t>(threads_);
+  const bool fits = part_.size() == T + 1 && part_.back() == s.n;
+  auto cut = [&](std::size_t t) { return fits ? part_[t] : s.n * t / T; };
+  auto by_parts = [&](auto&& range_of, auto&& body) {
+    std::vector<Worst> acc(T);
+    auto run = [&](std::size_t t) {
+      const auto [b, e] = range_of(t);
+      if (b < e) acc[t] = body(tbb::blocked_range<std::size_t>(b, e), Worst{});
+    };
+    if (T == 1) run(0);
+    else
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
+        for (std::size_t t = r.begin(); t < r.end(); ++t) run(t);
+      }, tbb::static_partitioner());
+    Worst w;
+    for (const auto& a : acc) w = better(w, a);
+    return w;
+  };
   arena_->execute([&] {
     const std::size_t np = list_.pairs();
     auto pair_at = [&](std::size_t q) { return pair_worst(q); };
@@ -534,8 +602,12 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
     // each lane keeps its best pair, and an exact tie with a lane's best goes through
     // `better` (the ids decide), so the result is the scalar loop's.
     constexpr std::size_t W = simd::W;
-    wp = tbb::parallel_reduce(
-        tbb::blocked_range<std::size_t>(0, (np + W - 1) / W, 512), Worst{},
+    const std::size_t nb = (np + W - 1) / W;
+    auto batches = [&](std::size_t t) {
+      auto at = [&](std::size_t k) { return k >= T ? nb : std::min(nb, static_cast<std::size_t>(list_.pair_start[cut(k)]) / W); };
+      return std::pair{t == 0 ? std::size_t(0) : at(t), at(t + 1)};
+    };
+    wp = by_parts(batches,
         [&](const auto& r, Worst acc) {
           const double* rec = s.rec.data();
           __m512d best = _mm512_setzero_pd();
@@ -578,22 +650,22 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
           for (std::size_t l = 0; l < W; ++l)
             if (bq[l] >= 0) acc = better(acc, pair_at(static_cast<std::size_t>(bq[l])));
           return acc;
-        },
-        better);
+        });
 #else
-    wp = tbb::parallel_reduce(
-        tbb::blocked_range<std::size_t>(0, np, 4096), Worst{},
+    auto pairs_of = [&](std::size_t t) {
+      auto at = [&](std::size_t k) { return k >= T ? np : std::min(np, static_cast<std::size_t>(list_.pair_start[cut(k)])); };
+      return std::pair{t == 0 ? std::size_t(0) : at(t), at(t + 1)};
+    };
+    wp = by_parts(pairs_of,
         [&](const auto& r, Worst acc) {
           for (std::size_t q = r.begin(); q != r.end(); ++q) {
             const Worst w = pair_at(q);
             if (w.ratio >= acc.ratio) acc = better(acc, w);
           }
           return acc;
-        },
-        better);
+        });
 #endif
-    ww = tbb::parallel_reduce(
-        tbb::blocked_range<std::size_t>(0, s.n, 4096), Worst{},
+    ww = by_parts([&](std::size_t t) { return std::pair{cut(t), cut(t + 1)}; },
         [&](const auto& r, Worst acc) {
           for (std::size_t i = r.begin(); i != r.end(); ++i) {
             // Walls: the overlap is R minus the signed distance of the centre from the wall.
@@ -605,8 +677,7 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
             }
           }
           return acc;
-        },
-        better);
+        });
   });
   return {wp, ww};
 }
@@ -764,7 +835,7 @@ std::size_t Simulation::memory_bytes() const {
   const NeighborList& l = list_;
   t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres);
   const NeighborScratch& c = scratch_;
-  t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.old_id) + b(c.old_slot_of_id) + b(c.ebase) + b(c.pbase) +
+  t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
        b(c.pos);
   for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask);
   return t;

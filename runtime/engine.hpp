@@ -256,6 +256,14 @@ class Simulation {
   std::vector<std::size_t> part_;
   std::size_t parts_built_ = static_cast<std::size_t>(-1);
   std::vector<kernels::Motion> part_motion_;
+  // Measured balance (update_parts): per thread, its busy time in the pair phase and the
+  // finish pass since the last partition, the work it did there (pairs, particles),
+  // and its smoothed cost per pair and per particle (0: not measured yet).
+  struct ThreadLoad {
+    double pair_s = 0, fin_s = 0, pairs = 0, particles = 0;
+    double per_pair = 0, per_particle = 0;
+  };
+  std::vector<ThreadLoad> load_;
 };
 
 }  // namespace dempack

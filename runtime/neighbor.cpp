@@ -9,7 +9,8 @@
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
-#include <tbb/parallel_invoke.h>
+#include <tbb/partitioner.h>
+#include <tbb/task_arena.h>
 
 #include "kernels/simd.hpp"
 
@@ -21,7 +22,8 @@ namespace dempack {
 
 namespace {
 
-constexpr std::size_t kBlock = 256;  // particles per build block (fixed: the result never depends on it)
+constexpr std::size_t kBlock = 64;  // particles per build block (fixed: the result never depends on it); small, so
+                                    // that the threads' shares follow the engine's ranges closely
 constexpr int kMaxClasses = 8;
 
 inline double pair_cut(const ListPolicy& p, double rsum) {
@@ -335,6 +337,26 @@ inline std::int32_t count_below(const std::pair<std::int32_t, std::int32_t>* b, 
   return c;
 }
 
+// The index of `me` in a partner's list sorted by id, which holds it: the number of
+// the list's ids below `me`. With AVX-512 eight items per compare (the common contacts'
+// lists fit one).
+inline std::int32_t partner_rank(const std::pair<std::int32_t, std::int32_t>* b, std::int32_t n, std::int32_t me) {
+#if defined(__AVX512F__)
+  const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
+  const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
+  std::int32_t c = 0;
+  for (std::int32_t k = 0; k < n; k += 8) {
+    const std::int32_t left = n - k;
+    const auto live = static_cast<__mmask8>(left >= 8 ? 0xFFu : (1u << left) - 1u);
+    const __m512i items = _mm512_maskz_loadu_epi64(live, b + k);
+    c += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
+  }
+  return c;
+#else
+  return count_below(b, n, me);
+#endif
+}
+
 inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
                                std::int32_t me) {
   const std::ptrdiff_t n = e - b;
@@ -521,8 +543,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   if (n > static_cast<std::size_t>(std::numeric_limits<std::int32_t>::max() - 1))
     throw std::length_error("neighbour list: more than 2^31 - 2 particles");
   // The tangential history is all that the new list takes from the old one: the old
-  // pair arrays (owner ranges, partners, elongations) and the old slot <-> id maps carry
-  // it across the permutation. Everything else of the list is overwritten in place, so a
+  // pair arrays (owner ranges, partners, elongations) and the permutation's order carry
+  // it across a re-sort. Everything else of the list is overwritten in place, so a
   // rebuild never holds two whole lists.
   const bool by_slot = p.own_by_slot;
   const bool carry = list.pair_start.size() == n + 1 && list.pairs() > 0 && list.partner_id.size() >= list.pairs();
@@ -535,36 +557,66 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   std::swap(old_pair_start, list.pair_start);
   std::swap(old_partner_id, list.partner_id);
   std::swap(old_delta, list.delta);
-  auto& old_id = scratch.old_id;
-  auto& old_slot_of_id = scratch.old_slot_of_id;
-  if (carry) {
-    old_id.resize(n);
-    old_slot_of_id.resize(n);
-    for (std::size_t k = 0; k < n; ++k) {
-      old_id[k] = static_cast<std::int32_t>(s.id[k]);
-      old_slot_of_id[k] = s.slot_of_id[k];
-    }
-  }
+  // A particle's slot in the old list: its slot, or where the re-sort took it from
+  // (moved[k]: new slot k took old slot order[k]). No map by id is needed: the
+  // candidates carry their slots.
+  std::vector<std::int32_t> order;
+  bool moved = false;
   if (resort) {
     // A settled bed often keeps its order: then there is nothing to move.
-    const auto order = morton_order(s, p);
+    order = morton_order(s, p);
     bool same = true;
     for (std::size_t k = 0; k < n && same; ++k) same = order[k] == static_cast<std::int32_t>(k);
-    if (!same) s.permute(order);  // refreshes the records too
-    else s.refresh_records();
+    moved = !same;
+    if (moved) s.permute(order, scratch.parts);  // refreshes the records too
+    else s.refresh_records(scratch.parts);
   } else {
-    s.refresh_records();
+    s.refresh_records(scratch.parts);
   }
+  auto old_slot = [&](std::size_t k) { return moved ? static_cast<std::size_t>(order[k]) : k; };
 
-  const Search se = make_search(s, p);
   const std::size_t nblocks = (n + kBlock - 1) / kBlock;
+  // The threads' shares of the blocks: thread t takes the blocks that begin in its
+  // range of the engine's partition (NeighborScratch::parts), for every phase below,
+  // and the static partitioner runs index t on the same thread as the engine's step
+  // loops do. So the lists and records of the particles a thread advances are written
+  // by that thread, and stay in its core's caches: with TBB's dynamic chunks here, the
+  // steps after each build fetched about half of them from the other core, which cost
+  // more than the build itself when the two vCPUs sit on two core complexes
+  // (docs/performance.md, session 9).
+  const auto T = static_cast<std::size_t>(std::max(1, tbb::this_task_arena::max_concurrency()));
+  std::vector<std::size_t> share(T + 1, nblocks);
+  share[0] = 0;
+  {
+    const auto& hint = scratch.parts;
+    const bool fits = hint.size() == T + 1 && hint.front() == 0 && hint.back() == n;
+    for (std::size_t t = 1; t < T; ++t) {
+      const std::size_t first = fits ? hint[t] : n * t / T;
+      share[t] = std::max(share[t - 1], std::min(nblocks, (first + kBlock / 2) / kBlock));
+    }
+  }
+  auto per_thread = [&](auto&& body) {
+    if (T == 1) {
+      body(std::size_t(0));
+      return;
+    }
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const tbb::blocked_range<std::size_t>& r) {
+      for (std::size_t t = r.begin(); t < r.end(); ++t) body(t);
+    }, tbb::static_partitioner());
+  };
+  // One search grid per thread, each built by the thread that reads it: the grid is
+  // read at scattered places, and each line of a grid that the other core wrote is a
+  // remote fetch.
+  std::vector<Search> grids(T);
   using BlockOut = NeighborScratch::Block;
   auto& blocks = scratch.blocks;
   blocks.resize(nblocks);
   list.count.resize(n);
   // Candidates per particle, sorted by partner id, and per block the totals that place
   // the block in the lists.
-  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+  per_thread([&](std::size_t t) {
+   const Search& se = grids[t] = make_search(s, p);
+   for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
     BlockOut& out = blocks[b];
     const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
     out.offs.resize(i1 - i0);
@@ -600,6 +652,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     }
     out.entries = entries;
     out.pairs = pairs;
+   }
   });
 
   // Offsets: full list and owned pairs. The blocks' bases are a prefix sum over the few
@@ -618,7 +671,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   list.start.resize(n + 1);
   list.pair_start.resize(n + 1);
   list.start[0] = list.pair_start[0] = 0;
-  tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+  per_thread([&](std::size_t t) {
+   for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
     const BlockOut& in = blocks[b];
     auto e = static_cast<std::int32_t>(ebase[b]), q = static_cast<std::int32_t>(pbase[b]);
     const std::size_t i0 = b * kBlock;
@@ -629,6 +683,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       list.start[i + 1] = e;
       list.pair_start[i + 1] = q;
     }
+   }
   });
   const auto total = static_cast<std::size_t>(list.start[n]);
   const auto npairs = static_cast<std::size_t>(list.pair_start[n]);
@@ -664,17 +719,21 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   };
 
   // Full list and owned pairs, with the carried history: each particle writes only its
-  // own entries, pairs and reference position. Alongside it, one task fills the entries
-  // whose pair a partner owns (a partner in an earlier slot). Row b holds its pairs by
-  // ascending partner id, so visiting the particles in ascending id hands every owner its
-  // pairs in row order: a running position per owner suffices, no search. That visit is
-  // serial, but it reads only the candidates and the offsets, so it runs while the other
-  // threads fill the list (a parallel version, which searched the partner's pairs for
-  // each entry, cost 2.7x as much).
+  // own entries, pairs and reference position, and the entries whose pair a partner
+  // owns are written in one of two ways (the same list either way):
+  // - one thread: a visit of the particles in ascending id. Row b holds its pairs by
+  //   ascending partner id, so that visit hands every owner its pairs in row order: a
+  //   running position per owner suffices, no search.
+  // - several: each owner also writes its partner's entry, whose index in the
+  //   partner's list (sorted by id) is the number of the partner's partners with a
+  //   smaller id than the owner (partner_rank). On one thread that costs more than the
+  //   visit with the attraction's ~30-entry lists (BM_NeighborBuild +30%), but it is
+  //   parallel, and the partner is a near neighbour, so the entry is in the owner's
+  //   thread's range but at the range's edges. The serial visit read and wrote every
+  //   particle's lists from one core.
+  const bool rank_inc = T > 1;
   auto& pos = scratch.pos;
-  pos.assign(n, 0);
-  tbb::parallel_invoke(
-      [&] {
+  auto visit = [&] {
         for (std::size_t k = 0; k < n; ++k) {
           const auto a = static_cast<std::size_t>(s.slot_of_id[k]);
           const BlockOut& ab = blocks[a / kBlock];
@@ -701,9 +760,14 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
               if (static_cast<std::size_t>(it[e].second) < a) theirs(e);
           }
         }
-      },
-      [&] {
-        tbb::parallel_for(std::size_t(0), nblocks, [&](std::size_t b) {
+  };
+  if (!rank_inc) {
+    pos.assign(n, 0);
+    visit();
+  }
+      {
+        per_thread([&](std::size_t t) {
+         for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
           const BlockOut& in = blocks[b];
           const std::size_t i0 = b * kBlock;
           for (std::size_t k = 0; k < in.nown.size(); ++k) {
@@ -721,7 +785,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             // Where it is this particle, its old row is walked alongside (both by partner id).
             std::size_t h = 0, he = 0, ob = 0, os = 0;
             if (carry) {
-              os = static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(me)]);
+              os = old_slot(i);
               ob = static_cast<std::size_t>(old_pair_start[os]);
               he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
             }
@@ -733,9 +797,16 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
               list.pj[q] = second ? si : slot;
               list.partner_id[q] = partner;
               list.inc[base + e] = static_cast<std::int32_t>(2 * q + (second ? 1 : 0));
+              if (rank_inc) {  // the partner's entry: the other side of the pair
+                const auto ps = static_cast<std::size_t>(slot);
+                const BlockOut& pb = blocks[ps / kBlock];
+                const auto* pit = pb.items.data() + pb.offs[ps % kBlock];
+                const auto e2 = static_cast<std::size_t>(partner_rank(pit, list.count[ps], me));
+                list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = static_cast<std::int32_t>(2 * q + (second ? 0 : 1));
+              }
               double d = 0.0;
               if (carry) {
-                const auto ps = by_slot ? static_cast<std::size_t>(old_slot_of_id[static_cast<std::size_t>(partner)]) : 0;
+                const auto ps = by_slot ? old_slot(static_cast<std::size_t>(slot)) : 0;
                 if (!by_slot || ps > os) {
                   while (h < he && old_partner_id[ob + h] < partner) ++h;
                   if (h < he && old_partner_id[ob + h] == partner) d = old_delta[ob + h];
@@ -757,8 +828,9 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             s.x_ref[i] = s.x[i];
             s.y_ref[i] = s.y[i];
           }
+         }
         });
-      });
+      }
   // A pair with history that dropped out of the list had separated (its delta would be
   // reset at the next evaluation anyway), so nothing is lost.
   ++list.builds;

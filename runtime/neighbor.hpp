@@ -104,11 +104,10 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
 // Buffers reused across rebuilds (the carried history, per-block candidates), so that a
 // rebuild allocates nothing once sizes have settled.
 struct NeighborScratch {
-  // The previous list's pair arrays (swapped out at each rebuild) and slot <-> id maps.
+  // The previous list's pair arrays (swapped out at each rebuild).
   std::vector<std::int32_t> old_pair_start;
   std::vector<std::int32_t> old_partner_id;
   avec<double> old_delta;
-  std::vector<std::int32_t> old_id, old_slot_of_id;
   struct Block {
     std::vector<std::pair<std::int32_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see offs and NeighborList::count)
     std::vector<std::int32_t> offs;  // per particle: its first item
@@ -120,6 +119,12 @@ struct NeighborScratch {
   std::vector<Block> blocks;
   std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
   std::vector<std::int32_t> pos;
+  // Per-thread ranges of slots, one per thread of the calling arena (t's range is
+  // [parts[t], parts[t + 1])): the engine's step partition (Simulation::update_parts).
+  // Each phase of the build then gives thread t the particles of its range, so the
+  // lists and records it writes are those it reads in the steps. Empty or stale
+  // (another size): an even split. It never changes the list.
+  std::vector<std::size_t> parts;
 };
 
 // Rebuilds `list` for the current positions (history carried over by id pairs) and

@@ -3,17 +3,36 @@
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/partitioner.h>
+#include <tbb/task_arena.h>
+
+#include <algorithm>
+#include <iterator>
 
 namespace dempack {
 
 namespace {
-template <class V>
-void apply(V& v, const std::vector<std::int32_t>& order, std::size_t n) {
-  if (v.empty()) return;  // an array that is not in use (fx, fy, tq)
-  V out(v.size());
-  for (std::size_t k = 0; k < n; ++k) out[k] = v[static_cast<std::size_t>(order[k])];
-  for (std::size_t k = n; k < v.size(); ++k) out[k] = v[k];
-  v.swap(out);
+// The threads' ranges of slots [0, n): `parts` where it fits the calling arena, else an
+// even split.
+std::vector<std::size_t> thread_ranges(const std::vector<std::size_t>& parts, std::size_t n) {
+  const auto T = static_cast<std::size_t>(std::max(1, tbb::this_task_arena::max_concurrency()));
+  if (parts.size() == T + 1 && parts.front() == 0 && parts.back() == n) return parts;
+  std::vector<std::size_t> even(T + 1);
+  for (std::size_t t = 0; t <= T; ++t) even[t] = n * t / T;
+  return even;
+}
+
+// body(t, begin, end) for each thread's range, thread t on the same thread as in the
+// engine's step loops (the static partitioner maps index t to arena slot t).
+template <class F>
+void per_range(const std::vector<std::size_t>& ranges, F&& body) {
+  const std::size_t T = ranges.size() - 1;
+  if (T == 1) {
+    body(std::size_t(0), ranges[0], ranges[1]);
+    return;
+  }
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const tbb::blocked_range<std::size_t>& r) {
+    for (std::size_t t = r.begin(); t < r.end(); ++t) body(t, ranges[t], ranges[t + 1]);
+  }, tbb::static_partitioner());
 }
 }  // namespace
 
@@ -46,11 +65,12 @@ void ParticleStore::set_ghost() {
   refresh_records();
 }
 
-void ParticleStore::refresh_records() {
+void ParticleStore::refresh_records(const std::vector<std::size_t>& parts) {
   if (rec.size() < kRec * (n + 1)) rec.assign(kRec * (n + 1), 0.0);
-  // Contiguous ranges, one per thread (a copy: the same for any split).
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n + 1, 1024), [&](const auto& range) {
-    for (std::size_t i = range.begin(); i < range.end(); ++i) {
+  auto ranges = thread_ranges(parts, n);
+  ranges.back() = n + 1;  // the ghost with the last range
+  per_range(ranges, [&](std::size_t, std::size_t b, std::size_t e) {
+    for (std::size_t i = b; i < e; ++i) {
       double* q = rec.data() + kRec * i;
       q[kRecX] = x[i];
       q[kRecY] = y[i];
@@ -61,22 +81,36 @@ void ParticleStore::refresh_records() {
       q[kRecM] = m[i];
       q[kRecWall] = wall_flag(*this, i);
     }
-  }, tbb::static_partitioner());
+  });
 }
 
-void ParticleStore::permute(const std::vector<std::int32_t>& order) {
-  // The arrays are independent: one task each (a copy, the same for any thread count).
+void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts) {
+  // Each thread writes the new slots of its range in every array (a copy, the same for
+  // any split).
   avec<double>* doubles[] = {&x,  &y,  &vx,    &vy,    &theta, &omega, &fx,           &fy,           &tq,           &r,
                              &m,  &inv_m, &inv_I, &x_ref, &y_ref, &wall_delta[0], &wall_delta[1], &wall_delta[2], &wall_delta[3]};
-  constexpr std::size_t nd = sizeof(doubles) / sizeof(doubles[0]);
-  tbb::parallel_for(std::size_t(0), nd + 1, [&](std::size_t a) {
-    if (a < nd)
-      apply(*doubles[a], order, n);
-    else
-      apply(id, order, n);
+  std::vector<avec<double>> out(std::size(doubles));
+  for (std::size_t a = 0; a < out.size(); ++a) out[a].resize(doubles[a]->size());
+  std::vector<std::int64_t> id_out(id.size());
+  const auto ranges = thread_ranges(parts, n);
+  per_range(ranges, [&](std::size_t, std::size_t b, std::size_t e) {
+    for (std::size_t a = 0; a < out.size(); ++a) {
+      const auto& v = *doubles[a];
+      if (v.empty()) continue;  // an array that is not in use (fx, fy, tq)
+      auto& o = out[a];
+      for (std::size_t k = b; k < e; ++k) o[k] = v[static_cast<std::size_t>(order[k])];
+    }
+    for (std::size_t k = b; k < e; ++k) id_out[k] = id[static_cast<std::size_t>(order[k])];
   });
+  for (std::size_t a = 0; a < out.size(); ++a) {
+    auto& v = *doubles[a];
+    for (std::size_t k = n; k < v.size(); ++k) out[a][k] = v[k];  // the ghost
+    v.swap(out[a]);
+  }
+  for (std::size_t k = n; k < id.size(); ++k) id_out[k] = id[k];
+  id.swap(id_out);
   for (std::size_t k = 0; k < n; ++k) slot_of_id[static_cast<std::size_t>(id[k])] = static_cast<std::int32_t>(k);
-  refresh_records();
+  refresh_records(parts);
 }
 
 }  // namespace dempack

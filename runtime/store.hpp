@@ -54,9 +54,14 @@ struct ParticleStore {
 
   void resize(std::size_t count);
   void set_ghost();  // (re)writes slot n
-  void refresh_records();  // rec of every slot, ghost included, from the arrays
+  // The work of the two below can be split by `parts`, one range of slots per thread of
+  // the calling arena ([parts[t], parts[t + 1]), parts.back() == n): thread t then
+  // writes the slots that it advances in the engine's steps (runtime/engine.cpp,
+  // update_parts), and no line moves between the cores afterwards. Empty (or not
+  // matching): an even split. The result is the same either way.
+  void refresh_records(const std::vector<std::size_t>& parts = {});  // rec of every slot, ghost included, from the arrays
   // Applies `order` (new slot k takes old slot order[k]) to every per-particle array.
-  void permute(const std::vector<std::int32_t>& order);
+  void permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts = {});
 };
 
 }  // namespace dempack

@@ -18,6 +18,8 @@
 #include <utility>
 #include <vector>
 
+#include <tbb/task_arena.h>
+
 #include "kernels/simd.hpp"
 #include "runtime/engine.hpp"
 #include "runtime/placement.hpp"
@@ -203,6 +205,74 @@ TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
         for (std::size_t i = 0; i < s.n; ++i) {
           ASSERT_EQ(s.x_ref[i], s.x[i]);
           ASSERT_EQ(s.y_ref[i], s.y[i]);
+        }
+      }
+}
+
+// One thread writes the partner-owned entries in a serial visit by id, several threads
+// by each owner's rank in its partner's list, and each thread builds the blocks of its
+// own range (NeighborScratch::parts). Whatever the split, the list, the carried history
+// and the store come out the same to the bit: builds in arenas of 1 and 2 threads, with
+// partition hints that fit, that are skewed, and that are stale (the wrong size).
+TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
+  for (const bool by_slot : {false, true})
+    for (const bool attraction : {false, true})
+      for (const bool resort : {false, true}) {
+        const ParticleStore base = dense_store();
+        const std::size_t n = base.n;
+        ASSERT_GT(n, 200u);
+        ListPolicy p = policy_for(base, attraction, 0.5 * kUm);
+        p.own_by_slot = by_slot;
+        struct Built {
+          ParticleStore s;
+          NeighborList l;
+        };
+        // Two builds: the first gives every pair a distinct elongation, then the disks
+        // are shifted (less than the skin) and the second build carries the history.
+        auto build = [&](int threads, const std::vector<std::size_t>& hint) {
+          Built b{base, {}};
+          NeighborScratch scratch;
+          scratch.parts = hint;
+          tbb::task_arena arena(threads);
+          arena.execute([&] {
+            rebuild_neighbors(b.s, b.l, p, false, scratch);
+            for (std::size_t q = 0; q < b.l.pairs(); ++q) b.l.delta[q] = 1e-9 * static_cast<double>(b.s.id[static_cast<std::size_t>(b.l.pi[q])] * 7919 + b.s.id[static_cast<std::size_t>(b.l.pj[q])]);
+            for (std::size_t i = 0; i < n; ++i) {
+              b.s.x[i] += 0.1 * kUm * std::sin(static_cast<double>(b.s.id[i]));
+              b.s.y[i] += 0.1 * kUm * std::cos(static_cast<double>(b.s.id[i]));
+            }
+            rebuild_neighbors(b.s, b.l, p, resort, scratch);
+          });
+          return b;
+        };
+        const Built ref = build(1, {});
+        const std::vector<std::vector<std::size_t>> hints = {{}, {0, n / 2, n}, {0, 7, n}, {0, n - 3, n}, {0, n / 3}};
+        for (std::size_t h = 0; h < hints.size(); ++h) {
+          const std::string what = std::string(by_slot ? "by slot" : "by id") + (attraction ? ", attraction" : "") +
+                                   (resort ? ", re-sorted" : "") + ", hint " + std::to_string(h);
+          const Built got = build(2, hints[h]);
+          EXPECT_EQ(got.l.start, ref.l.start) << what;
+          EXPECT_EQ(got.l.count, ref.l.count) << what;
+          EXPECT_EQ(got.l.pair_start, ref.l.pair_start) << what;
+          EXPECT_EQ(got.l.partner_id, ref.l.partner_id) << what;
+          EXPECT_TRUE(std::equal(got.l.j.begin(), got.l.j.end(), ref.l.j.begin(), ref.l.j.end())) << what;
+          EXPECT_TRUE(std::equal(got.l.inc.begin(), got.l.inc.end(), ref.l.inc.begin(), ref.l.inc.end())) << what;
+          EXPECT_TRUE(std::equal(got.l.pi.begin(), got.l.pi.end(), ref.l.pi.begin(), ref.l.pi.end())) << what;
+          EXPECT_TRUE(std::equal(got.l.pj.begin(), got.l.pj.end(), ref.l.pj.begin(), ref.l.pj.end())) << what;
+          ASSERT_EQ(got.l.delta.size(), ref.l.delta.size()) << what;
+          std::size_t carried = 0;
+          for (std::size_t q = 0; q < ref.l.delta.size(); ++q) {
+            ASSERT_EQ(std::bit_cast<std::uint64_t>(got.l.delta[q]), std::bit_cast<std::uint64_t>(ref.l.delta[q])) << what << ", pair " << q;
+            carried += ref.l.delta[q] != 0.0;
+          }
+          EXPECT_GT(carried, ref.l.pairs() / 2) << what << ": the history was not carried";
+          EXPECT_EQ(got.s.id, ref.s.id) << what;
+          for (std::size_t i = 0; i <= n; ++i) {
+            ASSERT_EQ(got.s.x[i], ref.s.x[i]) << what;
+            ASSERT_EQ(got.s.x_ref[i], ref.s.x_ref[i]) << what;
+          }
+          EXPECT_TRUE(std::equal(got.s.rec.begin(), got.s.rec.end(), ref.s.rec.begin(), ref.s.rec.end())) << what;
+          expect_list_equals(got.s, got.l, reference_neighbors(got.s, p, 0.5 * kUm), what);
         }
       }
 }
