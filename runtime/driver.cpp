@@ -349,14 +349,17 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   // chunk. A copy leaves out what it can restore at the stop:
   // the radii (constant, taken from the simulation) and the wall elongations other than
   // the few non-zero ones.
+  // The copy is a Simulation::Snapshot, which each thread takes of its own particles;
+  // it becomes an EngineState only after a stop.
   struct GoodState {
     bool valid = false;
-    EngineState engine;  // r and wall_delta empty: see walls and full()
-    Simulation::SparseWalls walls;  // (index in id order, delta), non-zero bits only
+    Simulation::Snapshot snap;
+    std::int64_t steps() const { return snap.meta.steps; }
     double peak = 0, t_peak = 0;
     std::uint64_t frames = 0, samples = 0;
     EngineState full(const Simulation& s) const {
-      EngineState e = engine;
+      Simulation::SparseWalls walls;
+      EngineState e = s.state_of(snap, walls);  // r and wall_delta empty: filled below
       e.r = s.id_ordered(true).r;
       for (std::size_t w = 0; w < 4; ++w) {
         e.wall_delta[w].assign(e.x.size(), 0.0);
@@ -368,11 +371,11 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   constexpr std::int64_t kGoodEvery = 50;
   GoodState good_copy;
   auto keep_good_state = [&] {
-    if (good_copy.valid && sim.steps() - good_copy.engine.steps < kGoodEvery) return;
+    if (good_copy.valid && sim.steps() - good_copy.steps() < kGoodEvery) return;
     if (!sim.passes_guard()) return;
     good_copy = GoodState{};  // freed before the new copy is made: one copy at a time
     good_copy.valid = true;
-    good_copy.engine = sim.save_state(&good_copy.walls);  // compact: no radii, sparse walls
+    good_copy.snap = sim.snapshot();  // compact: no radii, sparse walls
     good_copy.peak = peak;
     good_copy.t_peak = t_peak;
     good_copy.frames = traj ? traj->frames_written() : 0;
@@ -467,7 +470,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     // unchanged would replay the failure bit for bit) and describe the stop in
     // DIR/failure.json.
     const std::int64_t fail_step = failure_details.step >= 0 ? failure_details.step : sim.steps();
-    const GoodState* good = good_copy.valid && good_copy.engine.steps < fail_step ? &good_copy : nullptr;
+    const GoodState* good = good_copy.valid && good_copy.steps() < fail_step ? &good_copy : nullptr;
     std::string saved;
     if (good) {
       try {
@@ -487,8 +490,8 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     f["likely_cause"] = failure_details.cause;
     f["last_good_state"] = saved.empty() ? nlohmann::json(nullptr)
                                          : nlohmann::json{{"file", "last_good.bin"},
-                                                          {"step", good->engine.steps},
-                                                          {"time_s", static_cast<double>(good->engine.steps) * dt}};
+                                                          {"step", good->steps()},
+                                                          {"time_s", static_cast<double>(good->steps()) * dt}};
     f["trajectory"] = traj ? nlohmann::json("trajectory.h5") : nlohmann::json(nullptr);
     f["scene"] = sc.name;
     f["scene_file"] = sc.source_path;
@@ -505,7 +508,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     }
     std::cerr << "dempack: simulation stopped: " << failure << '\n';
     if (!saved.empty())
-      std::cerr << "  last good state (step " << good->engine.steps << ", t = " << static_cast<double>(good->engine.steps) * dt
+      std::cerr << "  last good state (step " << good->steps() << ", t = " << static_cast<double>(good->steps()) * dt
                 << " s) saved in " << saved << '\n';
     if (wrote_failure) std::cerr << "  details in " << (dir / "failure.json").string() << '\n';
     if (traj) std::cerr << "  frames written so far stay readable in " << (dir / "trajectory.h5").string() << '\n';

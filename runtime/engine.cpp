@@ -309,6 +309,87 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
   return st;
 }
 
+Simulation::Snapshot Simulation::snapshot() const {
+  const ParticleStore& s = store_;
+  const std::size_t n = s.n;
+  const auto T = static_cast<std::size_t>(threads_);
+  const bool fits = part_.size() == T + 1 && part_.back() == n;
+  Snapshot snap;
+  snap.parts.resize(T);
+  auto copy = [&](std::size_t t) {
+    const std::size_t b = fits ? part_[t] : n * t / T, e = fits ? part_[t + 1] : n * (t + 1) / T;
+    Snapshot::Part& p = snap.parts[t];
+    p.id.assign(s.id.begin() + static_cast<std::ptrdiff_t>(b), s.id.begin() + static_cast<std::ptrdiff_t>(e));
+    auto take = [&](std::vector<double>& out, const avec<double>& in) {
+      out.assign(in.begin() + static_cast<std::ptrdiff_t>(b), in.begin() + static_cast<std::ptrdiff_t>(e));
+    };
+    take(p.x, s.x);
+    take(p.y, s.y);
+    take(p.vx, s.vx);
+    take(p.vy, s.vy);
+    take(p.theta, s.theta);
+    take(p.omega, s.omega);
+    take(p.x_ref, s.x_ref);
+    take(p.y_ref, s.y_ref);
+    for (std::size_t w = 0; w < 4; ++w)
+      for (std::size_t i = b; i < e; ++i)
+        if (std::bit_cast<std::uint64_t>(s.wall_delta[w][i]) != 0) p.walls[w].emplace_back(s.id[i], s.wall_delta[w][i]);
+    // The range's rows: each pair once, (pi, pj) = (smaller id, larger id).
+    if (list_.pair_start.size() == n + 1)
+      for (auto q = static_cast<std::size_t>(list_.pair_start[b]); q < static_cast<std::size_t>(list_.pair_start[e]); ++q)
+        if (list_.delta[q] != 0.0)
+          p.history.push_back({s.id[static_cast<std::size_t>(list_.pi[q])], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
+  };
+  if (T == 1) {
+    copy(0);
+  } else {
+    arena_->execute([&] {
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
+        for (std::size_t t = r.begin(); t < r.end(); ++t) copy(t);
+      }, tbb::static_partitioner());
+    });
+  }
+  EngineState& m = snap.meta;
+  m.steps = steps_;
+  m.need_rebuild = need_rebuild_;
+  m.force_resort = force_resort_;
+  m.list_builds = list_.builds;
+  m.builds_since_sort = builds_since_sort_;
+  m.peak_overlap = peak_overlap_;
+  m.placement_attempts = placement_attempts_;
+  return snap;
+}
+
+EngineState Simulation::state_of(const Snapshot& snap, SparseWalls& walls) const {
+  EngineState st = snap.meta;
+  std::size_t n = 0;
+  for (const auto& p : snap.parts) n += p.id.size();
+  for (auto* v : {&st.x, &st.y, &st.vx, &st.vy, &st.theta, &st.omega, &st.x_ref, &st.y_ref}) v->resize(n);
+  for (auto& w : walls) w.clear();
+  for (const auto& p : snap.parts) {
+    for (std::size_t k = 0; k < p.id.size(); ++k) {
+      const auto i = static_cast<std::size_t>(p.id[k]);
+      st.x[i] = p.x[k];
+      st.y[i] = p.y[k];
+      st.vx[i] = p.vx[k];
+      st.vy[i] = p.vy[k];
+      st.theta[i] = p.theta[k];
+      st.omega[i] = p.omega[k];
+      st.x_ref[i] = p.x_ref[k];
+      st.y_ref[i] = p.y_ref[k];
+    }
+    for (std::size_t w = 0; w < 4; ++w)
+      for (const auto& [id, d] : p.walls[w]) walls[w].emplace_back(static_cast<std::uint32_t>(id), d);
+    st.history.insert(st.history.end(), p.history.begin(), p.history.end());
+  }
+  // save_state's orders: walls by id, the history by (a, b).
+  for (auto& w : walls) std::sort(w.begin(), w.end(), [](const auto& u, const auto& v) { return u.first < v.first; });
+  std::sort(st.history.begin(), st.history.end(), [](const HistoryEntryIds& u, const HistoryEntryIds& v) {
+    return u.a != v.a ? u.a < v.a : u.b < v.b;
+  });
+  return st;
+}
+
 void Simulation::rebuild() {
   const bool resort = force_resort_ || builds_since_sort_ + 1 >= static_cast<std::size_t>(std::max(1, scene_.sort_every));
   const auto t0 = Clock::now();

@@ -193,6 +193,24 @@ class Simulation {
   // delta), bit-exact. Without it, the full state (a checkpoint).
   using SparseWalls = std::array<std::vector<std::pair<std::uint32_t, double>>, 4>;
   EngineState save_state(SparseWalls* walls = nullptr) const;
+  // The same compact copy in two halves: snapshot() copies the state in storage order,
+  // each thread its own range of slots (the step partition), so it reads no cache line
+  // of the other core, which would then have to take it back at its next write (on two
+  // core complexes the id-ordered save_state every 50 steps cost the driver's 2-thread
+  // loop 6-20%). state_of() turns a snapshot into exactly what save_state(walls) returned
+  // at that step; the driver calls it only after a guard stop.
+  struct Snapshot {
+    struct Part {
+      std::vector<std::int64_t> id;
+      std::vector<double> x, y, vx, vy, theta, omega, x_ref, y_ref;
+      std::array<std::vector<std::pair<std::int64_t, double>>, 4> walls;  // (id, delta), non-zero bits
+      std::vector<HistoryEntryIds> history;  // the non-zero elongations of the range's rows
+    };
+    std::vector<Part> parts;
+    EngineState meta;  // the scalars; its arrays are empty
+  };
+  Snapshot snapshot() const;
+  EngineState state_of(const Snapshot& snap, SparseWalls& walls) const;
   // Sets the elongation of every listed pair from `history` (keyed by ids, either
   // order); pairs not named get 0. Throws SimulationError if a named pair is not listed.
   void install_pair_history(const std::vector<HistoryEntryIds>& history);

@@ -9,6 +9,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <bit>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
@@ -64,6 +65,62 @@ TEST(CheckpointEngine, RestoredStateContinuesBitIdentically) {
     EXPECT_EQ(b.peak_relative_overlap(), ref.peak_relative_overlap());
     EXPECT_EQ(b.max_relative_overlap(), ref.max_relative_overlap());
   }
+}
+
+// The driver's last good state: a snapshot that each thread takes of its own particles,
+// turned into an EngineState after a stop, must be save_state's compact copy to the bit
+// (arrays in id order, the non-zero wall elongations by id, the history by ids), on
+// both owner rules and on one and two threads, with friction history and wall contacts.
+TEST(CheckpointEngine, SnapshotIsTheCompactSaveState) {
+  const SceneConfig sc = load_scene(kScene, kSmall);
+  for (const auto owner : {PairOwner::Id, PairOwner::Slot})
+    for (const int threads : {1, 2}) {
+      EngineOptions o;
+      o.threads = threads;
+      o.pair_owner = owner;
+      Simulation a(sc, o);
+      for (const int steps : {1, 1499, 1500}) {
+        a.run_steps(steps);
+        const std::string what = std::string(owner == PairOwner::Id ? "by id" : "by slot") + ", " + std::to_string(threads) +
+                                 " thread(s), step " + std::to_string(a.steps());
+        Simulation::SparseWalls w_ref, w_got;
+        const EngineState ref = a.save_state(&w_ref);
+        const EngineState got = a.state_of(a.snapshot(), w_got);
+        auto bits = [](const std::vector<double>& v) {
+          std::vector<std::uint64_t> b(v.size());
+          for (std::size_t k = 0; k < v.size(); ++k) b[k] = std::bit_cast<std::uint64_t>(v[k]);
+          return b;
+        };
+        EXPECT_EQ(got.steps, ref.steps) << what;
+        for (const auto& [g, r] : {std::pair{&got.x, &ref.x}, {&got.y, &ref.y}, {&got.vx, &ref.vx}, {&got.vy, &ref.vy},
+                                   {&got.theta, &ref.theta}, {&got.omega, &ref.omega}, {&got.x_ref, &ref.x_ref},
+                                   {&got.y_ref, &ref.y_ref}})
+          EXPECT_EQ(bits(*g), bits(*r)) << what;
+        ASSERT_EQ(got.history.size(), ref.history.size()) << what;
+        for (std::size_t k = 0; k < ref.history.size(); ++k) {
+          EXPECT_EQ(got.history[k].a, ref.history[k].a) << what;
+          EXPECT_EQ(got.history[k].b, ref.history[k].b) << what;
+          EXPECT_EQ(std::bit_cast<std::uint64_t>(got.history[k].delta), std::bit_cast<std::uint64_t>(ref.history[k].delta)) << what;
+        }
+        std::size_t walls = 0;
+        for (std::size_t w = 0; w < 4; ++w) {
+          walls += w_ref[w].size();
+          ASSERT_EQ(w_got[w].size(), w_ref[w].size()) << what << ", wall " << w;
+          for (std::size_t k = 0; k < w_ref[w].size(); ++k) {
+            EXPECT_EQ(w_got[w][k].first, w_ref[w][k].first) << what;
+            EXPECT_EQ(std::bit_cast<std::uint64_t>(w_got[w][k].second), std::bit_cast<std::uint64_t>(w_ref[w][k].second)) << what;
+          }
+        }
+        EXPECT_EQ(got.need_rebuild, ref.need_rebuild) << what;
+        EXPECT_EQ(got.list_builds, ref.list_builds) << what;
+        EXPECT_EQ(got.builds_since_sort, ref.builds_since_sort) << what;
+        EXPECT_EQ(got.peak_overlap, ref.peak_overlap) << what;
+        if (a.steps() > 1500) {
+          EXPECT_GT(ref.history.size(), 10u) << what << ": the scene should have friction history by then";
+          EXPECT_GT(walls, 0u) << what << ": the bed should touch the walls by then";
+        }
+      }
+    }
 }
 
 TEST(CheckpointEngine, HistoryOfAnUnlistedPairIsRefused) {
