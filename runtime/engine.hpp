@@ -277,7 +277,7 @@ class Simulation {
   // Measured balance (update_parts): per thread, its busy time in the pair phase and the
   // finish pass since the last partition, the work it did there (pairs, particles),
   // and its smoothed cost per pair and per particle (0: not measured yet).
-  struct ThreadLoad {
+  struct alignas(64) ThreadLoad {  // one cache line each: every thread writes its own at every phase
     double pair_s = 0, fin_s = 0, pairs = 0, particles = 0;
     double per_pair = 0, per_particle = 0;
   };
