@@ -19,6 +19,7 @@
 #include "runtime/files.hpp"
 #include "analysis/statistics.hpp"
 #include "runtime/ensemble.hpp"
+#include "runtime/timefmt.hpp"
 
 #include "runtime/h5util.hpp"
 
@@ -148,14 +149,7 @@ std::vector<std::string> last_lines(const fs::path& p, std::size_t n) {
   return lines;
 }
 
-std::string format_seconds(double s) {
-  if (!std::isfinite(s) || s < 0) return "?";
-  char buf[32];
-  if (s < 60) std::snprintf(buf, sizeof buf, "%.1f s", s);
-  else if (s < 3600) std::snprintf(buf, sizeof buf, "%dm%02ds", static_cast<int>(s) / 60, static_cast<int>(s) % 60);
-  else std::snprintf(buf, sizeof buf, "%dh%02dm", static_cast<int>(s) / 3600, (static_cast<int>(s) / 60) % 60);
-  return buf;
-}
+std::string format_seconds(double s) { return format_wall_time(s, 1); }
 
 std::string seed_folder_name(std::uint64_t seed) { return "seed-" + std::to_string(seed); }
 

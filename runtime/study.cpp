@@ -29,6 +29,7 @@
 #include "runtime/files.hpp"
 #include "analysis/statistics.hpp"
 #include "runtime/study.hpp"
+#include "runtime/timefmt.hpp"
 
 #include <sched.h>
 #include <unistd.h>
@@ -114,14 +115,7 @@ std::string fmt_signed(double v, int decimals) {
   return buf;
 }
 
-std::string format_duration(double s) {
-  if (!std::isfinite(s) || s < 0) return "?";
-  char buf[48];
-  if (s < 60) std::snprintf(buf, sizeof buf, "%.0f s", s);
-  else if (s < 3600) std::snprintf(buf, sizeof buf, "%dm%02ds", static_cast<int>(s) / 60, static_cast<int>(s) % 60);
-  else std::snprintf(buf, sizeof buf, "%dh%02dm", static_cast<int>(s) / 3600, (static_cast<int>(s) / 60) % 60);
-  return buf;
-}
+std::string format_duration(double s) { return format_wall_time(s, 0); }
 
 int available_cores() {
   cpu_set_t set;

@@ -489,6 +489,22 @@ TEST(ContactPairLaw, ShiftedForceVariant) {
 
 using FullEffects = kernels::PairEffects<kernels::Damping::Restitution, true, true, true>;
 
+// A disk of radius in [1.5, 2.3] um with a random velocity (components within
+// +-0.01 m/s) and spin (within +-2000 rad/s), drawn from rng in a fixed order: radius,
+// then whatever `place` draws for the position, then v and omega.
+template <class Place>
+ParticleInit random_disk(std::mt19937_64& rng, Place&& place) {
+  std::uniform_real_distribution<double> U(0.0, 1.0);
+  auto u = [&] { return U(rng); };
+  ParticleInit p;
+  p.r = 1.5e-6 + 0.8e-6 * u();
+  place(p, u);
+  p.vx = 0.02 * (u() - 0.5);
+  p.vy = 0.02 * (u() - 0.5);
+  p.omega = 4e3 * (u() - 0.5);
+  return p;
+}
+
 // Polydisperse disks (R in [1.5, 2.3] um) on a jittered square lattice of spacing 3.7 um,
 // below most radius sums: many overlapping pairs (overlap < 1.2 um < R_min, so the
 // engine's guard accepts them), and every pair within the attraction range listed.
@@ -504,19 +520,13 @@ SceneConfig newton_scene() {
   sc.gamma_b = 5.0;
   sc.dt = 1e-7;
   std::mt19937_64 rng(12345);
-  std::uniform_real_distribution<double> U(0.0, 1.0);
   std::vector<ParticleInit> ps;
   for (int iy = 0; iy < 12; ++iy)
-    for (int ix = 0; ix < 12; ++ix) {
-      ParticleInit p;
-      p.r = 1.5e-6 + 0.8e-6 * U(rng);
-      p.x = 8e-6 + 3.7e-6 * ix + 0.3e-6 * (U(rng) - 0.5);
-      p.y = 8e-6 + 3.7e-6 * iy + 0.3e-6 * (U(rng) - 0.5);
-      p.vx = 0.02 * (U(rng) - 0.5);
-      p.vy = 0.02 * (U(rng) - 0.5);
-      p.omega = 4e3 * (U(rng) - 0.5);
-      ps.push_back(p);
-    }
+    for (int ix = 0; ix < 12; ++ix)
+      ps.push_back(random_disk(rng, [&](ParticleInit& p, auto u) {
+        p.x = 8e-6 + 3.7e-6 * ix + 0.3e-6 * (u() - 0.5);
+        p.y = 8e-6 + 3.7e-6 * iy + 0.3e-6 * (u() - 0.5);
+      }));
   set_particles(sc, ps);
   return sc;
 }
@@ -639,20 +649,14 @@ TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
     sc.effects.normal_damping = friction;  // one set with everything, one with nothing
     sc.skin = 3e-6;
     std::mt19937_64 rng(99);
-    std::uniform_real_distribution<double> U(0.0, 1.0);
     std::vector<ParticleInit> ps;
     for (int iy = 0; iy < 12; ++iy)
-      for (int ix = 0; ix < 16; ++ix) {
-        ParticleInit p;
-        p.r = 1.5e-6 + 0.8e-6 * U(rng);
-        const double pitch = ix < 8 ? 3.7e-6 : 6.0e-6;
-        p.x = ix < 8 ? 4e-6 + pitch * ix : 4e-6 + 3.7e-6 * 8 + pitch * (ix - 8);
-        p.y = 4e-6 + (ix < 8 ? 3.7e-6 : 6.0e-6) * iy;
-        p.vx = 0.02 * (U(rng) - 0.5);
-        p.vy = 0.02 * (U(rng) - 0.5);
-        p.omega = 4e3 * (U(rng) - 0.5);
-        ps.push_back(p);
-      }
+      for (int ix = 0; ix < 16; ++ix)
+        ps.push_back(random_disk(rng, [&](ParticleInit& p, auto) {
+          const double pitch = ix < 8 ? 3.7e-6 : 6.0e-6;
+          p.x = ix < 8 ? 4e-6 + pitch * ix : 4e-6 + 3.7e-6 * 8 + pitch * (ix - 8);
+          p.y = 4e-6 + pitch * iy;
+        }));
     sc.width = 90e-6;
     sc.height = 80e-6;
     set_particles(sc, ps);
