@@ -277,7 +277,13 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
       const auto k1 = static_cast<std::size_t>(g.cell_start[static_cast<std::size_t>(cy * g.nx + b) + 1]);
       // Room for the row's candidates plus one vector's overhang (the SIMD path stores
       // whole vectors).
-      if (out.size() < used + (k1 - k0) + 8) out.resize(std::max(2 * out.size(), used + (k1 - k0) + 1024));
+      if (out.size() < used + (k1 - k0) + 8) {
+        // Grown by 1.5x (reserve first: resize alone would double the capacity), so that
+        // the 64-particle blocks keep little slack.
+        const std::size_t want = std::max(out.size() + out.size() / 2, used + (k1 - k0) + 64);
+        out.reserve(want);
+        out.resize(want);
+      }
       auto* dst = out.data();
       std::size_t w = used;
 #if defined(__AVX512F__)
