@@ -22,6 +22,14 @@ namespace dempack {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+// A spin-wait's pause: no system call (a yield would cost the waiting thread its TLB on
+// this VM, which has no PCID).
+inline void spin_pause() {
+#if defined(__x86_64__) || defined(__i386__)
+  __builtin_ia32_pause();
+#endif
+}
+
 double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
 }  // namespace
@@ -515,41 +523,75 @@ void Simulation::step() {
   } else {
     if (T == 1) {
       if (pair_fn_(store_, list_, step_params_.law, 0, list_.pair_batches())) deep_overlap_.store(true, std::memory_order_relaxed);
-    } else {
-      arena_->execute([&] {
-        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-          for (std::size_t t = r.begin(); t < r.end(); ++t) {
-            const auto c0 = Clock::now();
-            const std::size_t b0 = batch_of(t), b1 = batch_of(t + 1);
-            if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
-            load_[t].pair_s += since(c0);
-            load_[t].pairs += static_cast<double>(list_.pair_start[part_[t + 1]] - list_.pair_start[part_[t]]);
-          }
-        }, tbb::static_partitioner());
-      });
-    }
-    times_.pair += since(t0);
-    // The kernels flag overlaps beyond the guard's bound every step; naming them (and
-    // stopping) is the rare path.
-    if (deep_overlap_.load()) check_overlaps();
-    t0 = Clock::now();
-    if (T == 1) {
+      times_.pair += since(t0);
+      // The kernels flag overlaps beyond the guard's bound every step; naming them (and
+      // stopping) is the rare path.
+      if (deep_overlap_.load()) check_overlaps();
+      t0 = Clock::now();
       motion = finish_fn_(store_, step_params_, 0, n);
+      times_.integrate += since(t0);
     } else {
+      // Several threads: both phases in one parallel region, the finish pass after all
+      // pairs are done. One fork and join per step instead of two (each costs a few
+      // microseconds when the vCPUs sit on two core complexes). Each phase is split
+      // into the threads' items; a thread runs its own item, then any item no thread has
+      // claimed yet (so a thread that joins late, or never, cannot hold the others up),
+      // and waits only for items that running threads have claimed. A pair beyond the
+      // guard's bound stops the region before any particle moves, as in two phases.
       part_motion_.assign(T, kernels::Motion{});
+      std::vector<std::atomic<bool>> claimed(2 * T);
+      for (auto& c : claimed) c.store(false, std::memory_order_relaxed);
+      std::atomic<std::size_t> pairs_done{0};
+      std::atomic<std::int64_t> pairs_end_ns{0};
+      const auto start = t0;
+      auto pair_item = [&](std::size_t u) {
+        if (claimed[u].exchange(true, std::memory_order_acq_rel)) return;
+        const auto c0 = Clock::now();
+        const std::size_t b0 = batch_of(u), b1 = batch_of(u + 1);
+        if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
+        const auto c1 = Clock::now();
+        load_[u].pair_s += std::chrono::duration<double>(c1 - c0).count();
+        load_[u].pairs += static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+        if (pairs_done.fetch_add(1, std::memory_order_acq_rel) + 1 == T)
+          pairs_end_ns.store(std::chrono::duration_cast<std::chrono::nanoseconds>(c1 - start).count(), std::memory_order_relaxed);
+      };
+      auto finish_item = [&](std::size_t u) {
+        if (claimed[T + u].exchange(true, std::memory_order_acq_rel)) return;
+        const auto c0 = Clock::now();
+        part_motion_[u] = finish_fn_(store_, step_params_, part_[u], part_[u + 1]);
+        load_[u].fin_s += since(c0);
+        load_[u].particles += static_cast<double>(part_[u + 1] - part_[u]);
+      };
+      auto body = [&](std::size_t t) {
+        pair_item(t);
+        for (std::size_t u = 0; u < T; ++u) pair_item(u);
+        while (pairs_done.load(std::memory_order_acquire) < T) spin_pause();
+        if (deep_overlap_.load(std::memory_order_relaxed)) return;  // judged below, before anything moves
+        finish_item(t);
+        for (std::size_t u = 0; u < T; ++u) finish_item(u);
+      };
       arena_->execute([&] {
         tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-          for (std::size_t t = r.begin(); t < r.end(); ++t) {
-            const auto c0 = Clock::now();
-            part_motion_[t] = finish_fn_(store_, step_params_, part_[t], part_[t + 1]);
-            load_[t].fin_s += since(c0);
-            load_[t].particles += static_cast<double>(part_[t + 1] - part_[t]);
-          }
+          for (std::size_t t = r.begin(); t < r.end(); ++t) body(t);
         }, tbb::static_partitioner());
       });
+      const double pair_s = 1e-9 * static_cast<double>(pairs_end_ns.load());
+      times_.pair += pair_s;
+      if (deep_overlap_.load()) {
+        check_overlaps();  // throws for a pair beyond the bound; else the finish pass runs now
+        for (std::size_t u = 0; u < T; ++u) claimed[T + u].store(false);
+        arena_->execute([&] {
+          tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
+            for (std::size_t t = r.begin(); t < r.end(); ++t) {
+              finish_item(t);
+              for (std::size_t u = 0; u < T; ++u) finish_item(u);
+            }
+          }, tbb::static_partitioner());
+        });
+      }
+      times_.integrate += since(start) - pair_s;
       for (const auto& m : part_motion_) motion = kernels::Motion::combine(motion, m);
     }
-    times_.integrate += since(t0);
   }
   ++steps_;
   if (motion.bad) fail_non_finite();

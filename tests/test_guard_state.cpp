@@ -181,8 +181,10 @@ TEST_F(GuardState, FusedSweepStopsAtTheSameStepWithTheSameMessage) {
   const SceneConfig sc = load_scene((tmp_ / "collision.toml").string());
   std::vector<std::string> messages;
   std::vector<std::int64_t> steps;
-  for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot}) {
-    Simulation sim(sc, EngineOptions{1, false, owner});
+  // Two threads run both phases in one parallel region, which must stop before the
+  // finish pass moves anything: the same step and message again.
+  for (const auto& [threads, owner] : {std::pair{1, PairOwner::Id}, {1, PairOwner::Slot}, {2, PairOwner::Id}, {2, PairOwner::Slot}}) {
+    Simulation sim(sc, EngineOptions{threads, false, owner});
     ASSERT_EQ(sim.pairs_owned_by_slot(), owner == PairOwner::Slot);
     try {
       sim.run_steps(400);
@@ -193,9 +195,11 @@ TEST_F(GuardState, FusedSweepStopsAtTheSameStepWithTheSameMessage) {
       steps.push_back(e.details().step);
     }
   }
-  ASSERT_EQ(messages.size(), 2u);
-  EXPECT_EQ(steps[1], steps[0]);
-  EXPECT_EQ(messages[1], messages[0]);
+  ASSERT_EQ(messages.size(), 4u);
+  for (std::size_t k = 1; k < messages.size(); ++k) {
+    EXPECT_EQ(steps[k], steps[0]) << "run " << k;
+    EXPECT_EQ(messages[k], messages[0]) << "run " << k;
+  }
   EXPECT_GT(steps[0], 150);
 }
 
