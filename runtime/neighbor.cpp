@@ -734,9 +734,9 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   //   partner's list (sorted by id) is the number of the partner's partners with a
   //   smaller id than the owner (partner_rank). On one thread that costs more than the
   //   visit with the attraction's ~30-entry lists (BM_NeighborBuild +30%), but it is
-  //   parallel, and the partner is a near neighbour, so the entry is in the owner's
-  //   thread's range but at the range's edges. The serial visit read and wrote every
-  //   particle's lists from one core.
+  //   parallel, and the partner is a near neighbour, so its entry lies in the owner's
+  //   thread's range except near the range's edges. The serial visit read and wrote
+  //   every particle's lists from one core.
   const bool rank_inc = T > 1;
   auto& pos = scratch.pos;
   auto visit = [&] {
