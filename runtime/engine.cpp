@@ -495,7 +495,8 @@ void Simulation::step() {
   auto batch_of = [&](std::size_t t) {
     return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
   };
-  step_params_.dt_kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt;
+  // Written only when it changes: the other threads read step_params_ in every region.
+  if (const double kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt; step_params_.dt_kick != kick) step_params_.dt_kick = kick;
   kernels::Motion motion;
   // One thread, pairs owned by slot: the pair phase and the finish pass as one sweep over
   // the storage (StepParams::sweep_fn), so that each row's results are summed while
@@ -538,7 +539,7 @@ void Simulation::step() {
       // claimed yet (so a thread that joins late, or never, cannot hold the others up),
       // and waits only for items that running threads have claimed. A pair beyond the
       // guard's bound stops the region before any particle moves, as in two phases.
-      part_motion_.assign(T, kernels::Motion{});
+      part_motion_.assign(T, PartMotion{});
       std::vector<std::atomic<bool>> claimed(2 * T);
       for (auto& c : claimed) c.store(false, std::memory_order_relaxed);
       std::atomic<std::size_t> pairs_done{0};
@@ -558,7 +559,7 @@ void Simulation::step() {
       auto finish_item = [&](std::size_t u) {
         if (claimed[T + u].exchange(true, std::memory_order_acq_rel)) return;
         const auto c0 = Clock::now();
-        part_motion_[u] = finish_fn_(store_, step_params_, part_[u], part_[u + 1]);
+        part_motion_[u].m = finish_fn_(store_, step_params_, part_[u], part_[u + 1]);
         load_[u].fin_s += since(c0);
         load_[u].particles += static_cast<double>(part_[u + 1] - part_[u]);
       };
@@ -590,13 +591,13 @@ void Simulation::step() {
         });
       }
       times_.integrate += since(start) - pair_s;
-      for (const auto& m : part_motion_) motion = kernels::Motion::combine(motion, m);
+      for (const auto& pm : part_motion_) motion = kernels::Motion::combine(motion, pm.m);
     }
   }
   ++steps_;
   if (motion.bad) fail_non_finite();
   if (deep_overlap_.load()) check_overlaps();
-  deep_overlap_.store(false);
+  if (deep_overlap_.load(std::memory_order_relaxed)) deep_overlap_.store(false);
   // Rebuild rule: the list holds every pair within rc + skin at the build, so it stays
   // valid while no pair can have approached by more than the skin. Two bounds on that
   // approach |d_i - d_j| (d = displacement since the build), either one suffices:

@@ -257,23 +257,31 @@ class Simulation {
   kernels::PairKernelFn pair_fn_ = nullptr;
   kernels::FinishFn finish_fn_ = nullptr;
   kernels::StepParams step_params_;
-  std::int64_t steps_ = 0;
+  // From here to times_: written by the calling thread at every step. Their own cache
+  // lines (alignas), apart from what the other threads read in a step's parallel
+  // region (the arrays' pointers above, the ranges and counters below), so that a
+  // step's bookkeeping invalidates none of those in the other core's cache.
+  alignas(64) std::int64_t steps_ = 0;
   bool need_rebuild_ = true;
   bool force_resort_ = true;
   std::size_t builds_since_sort_ = 0;
   long long placement_attempts_ = 0;
   double peak_overlap_ = 0.0;
   double r_min_ = 0.0;
-  std::atomic<bool> deep_overlap_{false};
+  // Set by the kernels on any thread, read by all in a step's region: a line of its own.
+  alignas(64) std::atomic<bool> deep_overlap_{false};
   // The fused sweep's guard: set when a batch had a pair beyond the bound, with the
   // deepest such pair at the step's start.
-  bool sweep_deep_ = false;
+  alignas(64) bool sweep_deep_ = false;
   Worst sweep_worst_;  // set by the kernels: some overlap beyond the guard's bound
   PhaseTimes times_;
   // The particle ranges of the threads (update_parts), for the list of build parts_built_.
-  std::vector<std::size_t> part_;
+  alignas(64) std::vector<std::size_t> part_;
   std::size_t parts_built_ = static_cast<std::size_t>(-1);
-  std::vector<kernels::Motion> part_motion_;
+  struct alignas(64) PartMotion {  // one cache line each: written by one thread per step
+    kernels::Motion m;
+  };
+  std::vector<PartMotion> part_motion_;
   // Measured balance (update_parts): per thread, its busy time in the pair phase and the
   // finish pass since the last partition, the work it did there (pairs, particles),
   // and its smoothed cost per pair and per particle (0: not measured yet).
