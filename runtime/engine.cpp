@@ -22,6 +22,20 @@ namespace dempack {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+// The eight fields of a particle's motion that a saved state keeps, from src's index si
+// to dst's index di (a ParticleStore, an EngineState or a Snapshot::Part: the same names).
+template <class D, class S>
+void copy_motion(D& dst, std::size_t di, const S& src, std::size_t si) {
+  dst.x[di] = src.x[si];
+  dst.y[di] = src.y[si];
+  dst.vx[di] = src.vx[si];
+  dst.vy[di] = src.vy[si];
+  dst.theta[di] = src.theta[si];
+  dst.omega[di] = src.omega[si];
+  dst.x_ref[di] = src.x_ref[si];
+  dst.y_ref[di] = src.y_ref[si];
+}
+
 // A spin-wait's pause: no system call (a yield would cost the waiting thread its TLB on
 // this VM, which has no PCID).
 inline void spin_pause() {
@@ -272,14 +286,7 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
     for (auto& w : *walls) w.clear();
   for (std::size_t k = 0; k < n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
-    st.x[k] = s.x[i];
-    st.y[k] = s.y[i];
-    st.vx[k] = s.vx[i];
-    st.vy[k] = s.vy[i];
-    st.theta[k] = s.theta[i];
-    st.omega[k] = s.omega[i];
-    st.x_ref[k] = s.x_ref[i];
-    st.y_ref[k] = s.y_ref[i];
+    copy_motion(st, k, s, i);
     if (full) {
       st.r[k] = s.r[i];
       for (std::size_t w = 0; w < 4; ++w) st.wall_delta[w][k] = s.wall_delta[w][i];
@@ -376,15 +383,7 @@ EngineState Simulation::state_of(const Snapshot& snap, SparseWalls& walls) const
   for (auto& w : walls) w.clear();
   for (const auto& p : snap.parts) {
     for (std::size_t k = 0; k < p.id.size(); ++k) {
-      const auto i = static_cast<std::size_t>(p.id[k]);
-      st.x[i] = p.x[k];
-      st.y[i] = p.y[k];
-      st.vx[i] = p.vx[k];
-      st.vy[i] = p.vy[k];
-      st.theta[i] = p.theta[k];
-      st.omega[i] = p.omega[k];
-      st.x_ref[i] = p.x_ref[k];
-      st.y_ref[i] = p.y_ref[k];
+      copy_motion(st, static_cast<std::size_t>(p.id[k]), p, k);
     }
     for (std::size_t w = 0; w < 4; ++w)
       for (const auto& [id, d] : p.walls[w]) walls[w].emplace_back(static_cast<std::uint32_t>(id), d);
