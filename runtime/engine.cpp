@@ -275,7 +275,7 @@ void Simulation::install_pair_history(const std::vector<HistoryEntryIds>& histor
 
 EngineState Simulation::save_state(SparseWalls* walls) const {
   const ParticleStore& s = store_;
-  EngineState st;
+  EngineState st = state_scalars();  // the scalars; the arrays below
   st.steps = steps_;
   const std::size_t n = s.n;
   const bool full = walls == nullptr;
@@ -315,6 +315,12 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
       if (d != 0.0) st.history.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.j[e])], d});
     }
   }
+  return st;
+}
+
+EngineState Simulation::state_scalars() const {
+  EngineState st;
+  st.steps = steps_;
   st.need_rebuild = need_rebuild_;
   st.force_resort = force_resort_;
   st.list_builds = list_.builds;
@@ -364,14 +370,7 @@ Simulation::Snapshot Simulation::snapshot() const {
       }, tbb::static_partitioner());
     });
   }
-  EngineState& m = snap.meta;
-  m.steps = steps_;
-  m.need_rebuild = need_rebuild_;
-  m.force_resort = force_resort_;
-  m.list_builds = list_.builds;
-  m.builds_since_sort = builds_since_sort_;
-  m.peak_overlap = peak_overlap_;
-  m.placement_attempts = placement_attempts_;
+  snap.meta = state_scalars();
   return snap;
 }
 

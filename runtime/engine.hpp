@@ -241,6 +241,7 @@ class Simulation {
   // sweep_worst_.
   static void note_deep(void* self, std::size_t b0, std::size_t b1);
   std::pair<Worst, Worst> deepest_overlaps() const;
+  EngineState state_scalars() const;  // a saved state's scalars (steps, flags, counters); arrays empty
   double guard_bound() const { return steps_ == 0 ? 1.0 : scene_.max_overlap_fraction; }
 
   SceneConfig scene_;
