@@ -276,7 +276,6 @@ void Simulation::install_pair_history(const std::vector<HistoryEntryIds>& histor
 EngineState Simulation::save_state(SparseWalls* walls) const {
   const ParticleStore& s = store_;
   EngineState st = state_scalars();  // the scalars; the arrays below
-  st.steps = steps_;
   const std::size_t n = s.n;
   const bool full = walls == nullptr;
   for (auto* v : {&st.x, &st.y, &st.vx, &st.vy, &st.theta, &st.omega, &st.x_ref, &st.y_ref}) v->resize(n);
