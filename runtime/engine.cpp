@@ -14,6 +14,7 @@
 #include <tbb/parallel_reduce.h>
 #include <tbb/partitioner.h>
 
+#include "runtime/parts.hpp"
 #include "runtime/placement.hpp"
 #include "runtime/fnv.hpp"
 
@@ -333,11 +334,11 @@ Simulation::Snapshot Simulation::snapshot() const {
   const ParticleStore& s = store_;
   const std::size_t n = s.n;
   const auto T = static_cast<std::size_t>(threads_);
-  const bool fits = part_.size() == T + 1 && part_.back() == n;
+  const auto cuts = thread_ranges(part_, n, T);
   Snapshot snap;
   snap.parts.resize(T);
   auto copy = [&](std::size_t t) {
-    const std::size_t b = fits ? part_[t] : n * t / T, e = fits ? part_[t + 1] : n * (t + 1) / T;
+    const std::size_t b = cuts[t], e = cuts[t + 1];
     Snapshot::Part& p = snap.parts[t];
     p.id.assign(s.id.begin() + static_cast<std::ptrdiff_t>(b), s.id.begin() + static_cast<std::ptrdiff_t>(e));
     auto take = [&](std::vector<double>& out, const avec<double>& in) {
@@ -360,15 +361,7 @@ Simulation::Snapshot Simulation::snapshot() const {
         if (list_.delta[q] != 0.0)
           p.history.push_back({s.id[static_cast<std::size_t>(list_.pi[q])], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
   };
-  if (T == 1) {
-    copy(0);
-  } else {
-    arena_->execute([&] {
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-        for (std::size_t t = r.begin(); t < r.end(); ++t) copy(t);
-      }, tbb::static_partitioner());
-    });
-  }
+  arena_->execute([&] { for_each_thread(T, copy); });
   snap.meta = state_scalars();
   return snap;
 }
@@ -568,23 +561,17 @@ void Simulation::step() {
         finish_item(t);
         for (std::size_t u = 0; u < T; ++u) finish_item(u);
       };
-      arena_->execute([&] {
-        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-          for (std::size_t t = r.begin(); t < r.end(); ++t) body(t);
-        }, tbb::static_partitioner());
-      });
+      arena_->execute([&] { for_each_thread(T, body); });
       const double pair_s = 1e-9 * static_cast<double>(pairs_end_ns.load());
       times_.pair += pair_s;
       if (deep_overlap_.load()) {
         check_overlaps();  // throws for a pair beyond the bound; else the finish pass runs now
         for (std::size_t u = 0; u < T; ++u) claimed[T + u].store(false);
         arena_->execute([&] {
-          tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-            for (std::size_t t = r.begin(); t < r.end(); ++t) {
-              finish_item(t);
-              for (std::size_t u = 0; u < T; ++u) finish_item(u);
-            }
-          }, tbb::static_partitioner());
+          for_each_thread(T, [&](std::size_t t) {
+            finish_item(t);
+            for (std::size_t u = 0; u < T; ++u) finish_item(u);
+          });
         });
       }
       times_.integrate += since(start) - pair_s;
@@ -698,19 +685,15 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
   // update_parts): a scan by TBB's chunks read lines that the other core then had to
   // take back before its next write.
   const std::size_t T = static_cast<std::size_t>(threads_);
-  const bool fits = part_.size() == T + 1 && part_.back() == s.n;
-  auto cut = [&](std::size_t t) { return fits ? part_[t] : s.n * t / T; };
+  const auto cuts = thread_ranges(part_, s.n, T);
+  auto cut = [&](std::size_t t) { return cuts[t]; };
   auto by_parts = [&](auto&& range_of, auto&& body) {
     std::vector<Worst> acc(T);
     auto run = [&](std::size_t t) {
       const auto [b, e] = range_of(t);
       if (b < e) acc[t] = body(tbb::blocked_range<std::size_t>(b, e), Worst{});
     };
-    if (T == 1) run(0);
-    else
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const auto& r) {
-        for (std::size_t t = r.begin(); t < r.end(); ++t) run(t);
-      }, tbb::static_partitioner());
+    for_each_thread(T, run);
     Worst w;
     for (const auto& a : acc) w = better(w, a);
     return w;

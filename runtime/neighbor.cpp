@@ -13,6 +13,7 @@
 #include <tbb/task_arena.h>
 
 #include "kernels/simd.hpp"
+#include "runtime/parts.hpp"
 
 #if defined(__AVX512F__)
 #include <immintrin.h>
@@ -590,26 +591,15 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // steps after each build fetched about half of them from the other core, which cost
   // more than the build itself when the two vCPUs sit on two core complexes
   // (docs/performance.md, session 9).
-  const auto T = static_cast<std::size_t>(std::max(1, tbb::this_task_arena::max_concurrency()));
+  const std::size_t T = arena_threads();
   std::vector<std::size_t> share(T + 1, nblocks);
   share[0] = 0;
   {
-    const auto& hint = scratch.parts;
-    const bool fits = hint.size() == T + 1 && hint.front() == 0 && hint.back() == n;
-    for (std::size_t t = 1; t < T; ++t) {
-      const std::size_t first = fits ? hint[t] : n * t / T;
-      share[t] = std::max(share[t - 1], std::min(nblocks, (first + kBlock / 2) / kBlock));
-    }
+    const auto cuts = thread_ranges(scratch.parts, n, T);
+    for (std::size_t t = 1; t < T; ++t)
+      share[t] = std::max(share[t - 1], std::min(nblocks, (cuts[t] + kBlock / 2) / kBlock));
   }
-  auto per_thread = [&](auto&& body) {
-    if (T == 1) {
-      body(std::size_t(0));
-      return;
-    }
-    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const tbb::blocked_range<std::size_t>& r) {
-      for (std::size_t t = r.begin(); t < r.end(); ++t) body(t);
-    }, tbb::static_partitioner());
-  };
+  auto per_thread = [&](auto&& body) { for_each_thread(T, body); };
   // One search grid per thread, each built by the thread that reads it: the grid is
   // read at scattered places, and each line of a grid that the other core wrote is a
   // remote fetch.

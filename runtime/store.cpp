@@ -1,5 +1,7 @@
 #include "runtime/store.hpp"
 
+#include "runtime/parts.hpp"
+
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/partitioner.h>
@@ -10,31 +12,6 @@
 
 namespace dempack {
 
-namespace {
-// The threads' ranges of slots [0, n): `parts` where it fits the calling arena, else an
-// even split.
-std::vector<std::size_t> thread_ranges(const std::vector<std::size_t>& parts, std::size_t n) {
-  const auto T = static_cast<std::size_t>(std::max(1, tbb::this_task_arena::max_concurrency()));
-  if (parts.size() == T + 1 && parts.front() == 0 && parts.back() == n) return parts;
-  std::vector<std::size_t> even(T + 1);
-  for (std::size_t t = 0; t <= T; ++t) even[t] = n * t / T;
-  return even;
-}
-
-// body(t, begin, end) for each thread's range, thread t on the same thread as in the
-// engine's step loops (the static partitioner maps index t to arena slot t).
-template <class F>
-void per_range(const std::vector<std::size_t>& ranges, F&& body) {
-  const std::size_t T = ranges.size() - 1;
-  if (T == 1) {
-    body(std::size_t(0), ranges[0], ranges[1]);
-    return;
-  }
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, T, 1), [&](const tbb::blocked_range<std::size_t>& r) {
-    for (std::size_t t = r.begin(); t < r.end(); ++t) body(t, ranges[t], ranges[t + 1]);
-  }, tbb::static_partitioner());
-}
-}  // namespace
 
 void ParticleStore::resize(std::size_t count) {
   n = count;
@@ -67,10 +44,11 @@ void ParticleStore::set_ghost() {
 
 void ParticleStore::refresh_records(const std::vector<std::size_t>& parts) {
   if (rec.size() < kRec * (n + 1)) rec.assign(kRec * (n + 1), 0.0);
-  auto ranges = thread_ranges(parts, n);
+  const std::size_t T = arena_threads();
+  auto ranges = thread_ranges(parts, n, T);
   ranges.back() = n + 1;  // the ghost with the last range
-  per_range(ranges, [&](std::size_t, std::size_t b, std::size_t e) {
-    for (std::size_t i = b; i < e; ++i) {
+  for_each_thread(T, [&](std::size_t t) {
+    for (std::size_t i = ranges[t]; i < ranges[t + 1]; ++i) {
       double* q = rec.data() + kRec * i;
       q[kRecX] = x[i];
       q[kRecY] = y[i];
@@ -92,8 +70,10 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
   std::vector<avec<double>> out(std::size(doubles));
   for (std::size_t a = 0; a < out.size(); ++a) out[a].resize(doubles[a]->size());
   std::vector<std::int64_t> id_out(id.size());
-  const auto ranges = thread_ranges(parts, n);
-  per_range(ranges, [&](std::size_t, std::size_t b, std::size_t e) {
+  const std::size_t T = arena_threads();
+  const auto ranges = thread_ranges(parts, n, T);
+  for_each_thread(T, [&](std::size_t t) {
+    const std::size_t b = ranges[t], e = ranges[t + 1];
     for (std::size_t a = 0; a < out.size(); ++a) {
       const auto& v = *doubles[a];
       if (v.empty()) continue;  // an array that is not in use (fx, fy, tq)
