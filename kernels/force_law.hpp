@@ -62,6 +62,20 @@ struct PairForce {
   T ft;      // signed tangential component along t (torque on i is R_i ft)
 };
 
+// The attraction's force along n on i for a pair at d^2 with 1/d = inv_d (zero beyond
+// the cutoff). Without the shift (shift_k = 0) its term is skipped: fa - (+0) / rsum is
+// fa to the bit for every fa, -0 and NaN included, and the division is a fifth of the
+// attraction kernel's divider time.
+template <class T>
+inline T attraction_force(const LawParams& p, T d2, T inv_d, T rsum) {
+  const T s2 = T(p.sigma2_factor) * rsum * rsum / d2;
+  const T s6 = s2 * s2 * s2;
+  T fa = T(p.eps24) * s6 * (T(1.0) - T(2.0) * s6) * inv_d;
+  if (p.shift_k != 0.0) fa = fa - T(p.shift_k) / rsum;
+  const auto in_range = d2 < T(p.cut2_factor) * rsum * rsum;
+  return sel(in_range, fa, T(0.0));
+}
+
 // Pair (i, j): dx = x_j - x_i, dv = v_i - v_j, rsum = R_i + R_j,
 // wsum = R_i omega_i + R_j omega_j, meff = m_i m_j / (m_i + m_j) (restitution only).
 // `delta` is the tangential elongation of this pair, updated in place (0 when apart).
@@ -85,14 +99,7 @@ inline PairForce<T> pair_force(const LawParams& p, T dx, T dy, T dvx, T dvy, T r
   }
   T fnormal = sel(contact, -fn, T(0.0));  // along n, on i
 
-  if constexpr (E::attraction) {
-    const T s2 = T(p.sigma2_factor) * rsum * rsum / d2;
-    const T s6 = s2 * s2 * s2;
-    T fa = T(p.eps24) * s6 * (T(1.0) - T(2.0) * s6) * inv_d;
-    fa = fa - T(p.shift_k) / rsum;
-    const auto in_range = d2 < T(p.cut2_factor) * rsum * rsum;
-    fnormal = sel(contact, fnormal, sel(in_range, fa, T(0.0)));
-  }
+  if constexpr (E::attraction) fnormal = sel(contact, fnormal, attraction_force(p, d2, inv_d, rsum));
 
   T ft = T(0.0);
   if constexpr (E::friction) {
@@ -111,6 +118,21 @@ inline PairForce<T> pair_force(const LawParams& p, T dx, T dy, T dvx, T dvy, T r
     (void)wsum;
   }
   (void)meff;
+  return {fnormal * nx - ft * ny, fnormal * ny + ft * nx, ft};
+}
+
+// pair_force for a pair known to be apart (d >= R_i + R_j), with the attraction on: the
+// same operations on the values that reach the result, so the same bits, without the
+// contact, damping and friction terms that the law would select away. Its elongation is
+// zero, as pair_force leaves it.
+template <class T>
+inline PairForce<T> apart_attraction_force(const LawParams& p, T dx, T dy, T rsum) {
+  const T d2 = dx * dx + dy * dy;
+  const T d = vsqrt(d2);
+  const T inv_d = T(1.0) / d;
+  const T nx = dx * inv_d, ny = dy * inv_d;
+  const T fnormal = attraction_force(p, d2, inv_d, rsum);
+  const T ft = T(0.0);
   return {fnormal * nx - ft * ny, fnormal * ny + ft * nx, ft};
 }
 

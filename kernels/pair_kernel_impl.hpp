@@ -56,19 +56,25 @@ bool pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
       meff = mi * mj / (mi + mj);
     }
 #endif
-    if constexpr (!E::attraction) {
+    {
       // A batch whose 8 pairs are all apart (d^2 beyond (R_i + R_j)^2 with a margin that
       // covers the rounding of both sides, so that d >= R_i + R_j in the law too) gets
-      // the law's result without the law: no force, no elongation. A third to a half
-      // of the batches are such in the paper's beds. The zeros carry the law's signs:
+      // the law's result without the contact law: no elongation, and no force unless
+      // the attraction is on. A third to a half of the batches are such in the paper's
+      // beds without it. Without the attraction the zeros carry the law's signs:
       // fx = (+0) nx - (+0) ny is -0 exactly when dx < 0 <= dy (by sign bit), and
       // fy = (+0) ny + (+0) nx is -0 when both are negative (nx has dx's sign, ny dy's).
       const Vd rs = ri + rj;
       if (xsimd::all(dx * dx + dy * dy > rs * rs * Vd(1.0 + 1e-12))) {
-        const Vd sign(-0.0);
-        const Vd sx = dx & sign, sy = dy & sign;
         if constexpr (E::friction) Vd(0.0).store_aligned(list.delta.data() + k);
-        simd::store_interleaved3(list.pres.data() + 3 * k, sx & (sy ^ sign), sx & sy, Vd(0.0));
+        if constexpr (E::attraction) {
+          const auto f = apart_attraction_force(p, dx, dy, rs);
+          simd::store_interleaved3(list.pres.data() + 3 * k, f.fx, f.fy, f.ft);
+        } else {
+          const Vd sign(-0.0);
+          const Vd sx = dx & sign, sy = dy & sign;
+          simd::store_interleaved3(list.pres.data() + 3 * k, sx & (sy ^ sign), sx & sy, Vd(0.0));
+        }
         continue;
       }
     }

@@ -635,16 +635,18 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
   }
 }
 
-// Contacts only: the SIMD kernel skips the law for a batch whose 8 pairs are all apart,
-// and must still write the law's results, signed zeros included (their signs follow dx
-// and dy), and reset the elongations. A dense half (contacts) and a sparse half (disks
-// 6 um apart, listed through a 3 um skin, never touching) give both kinds of batches;
-// the sparse disks move in all directions, so every sign pattern of (dx, dy) occurs.
+// The SIMD kernel skips the contact law for a batch whose 8 pairs are all apart, and
+// must still write the law's results and reset the elongations. Contacts only, those are
+// signed zeros (their signs follow dx and dy); with the attraction, its force alone. A
+// dense half (contacts) and a sparse half (disks 6 um apart, listed through a 3 um skin,
+// never touching) give both kinds of batches; the sparse disks move in all directions,
+// so every sign pattern of (dx, dy) occurs.
 TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
+  for (const bool attraction : {false, true})
   for (const bool friction : {true, false}) {
     SceneConfig sc = newton_scene();
-    sc.effects.attraction = false;
-    sc.epsilon_min = 0.0;
+    sc.effects.attraction = attraction;
+    if (!attraction) sc.epsilon_min = 0.0;
     sc.effects.friction = friction;
     sc.effects.normal_damping = friction;  // one set with everything, one with nothing
     sc.skin = 3e-6;
@@ -663,7 +665,7 @@ TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
     Simulation sim(sc, sc.explicit_particles, one_thread());
     sim.run_steps(20);
     const auto key = sim.pair_key();
-    ASSERT_FALSE(key.attraction);
+    ASSERT_EQ(key.attraction, attraction);
     ASSERT_EQ(key.friction, friction);
     const kernels::LawParams p = law_params(sc);
     auto run_kernel = [&](bool scalar) {
@@ -676,7 +678,7 @@ TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
     const auto [sv, lv] = run_kernel(false);
     const NeighborList& l0 = sim.neighbors();
     const ParticleStore& s0 = sim.store();
-    int apart = 0, mixed = 0, negative_zero = 0;
+    int apart = 0, mixed = 0, negative_zero = 0, attracted = 0;
     for (std::size_t b = 0; b < l0.pair_batches(); ++b) {
       bool all_apart = true;
       for (std::size_t q = b * simd::W; q < (b + 1) * simd::W; ++q) {
@@ -691,12 +693,15 @@ TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
           << "pair " << q << (friction ? " (all contact effects)" : " (no damping, no friction)") << ": " << ls.pfx(q) << " " << lv.pfx(q) << " " << ls.pfy(q) << " " << lv.pfy(q) << " " << ls.pft(q) << " " << lv.pft(q);
       ASSERT_TRUE(same_bits(ls.delta[q], lv.delta[q])) << "pair " << q;
       negative_zero += std::signbit(lv.pfx(q)) && lv.pfx(q) == 0.0;
+      attracted += lv.pfx(q) != 0.0 && std::hypot(s0.x[l0.pj[q]] - s0.x[l0.pi[q]], s0.y[l0.pj[q]] - s0.y[l0.pi[q]]) >
+                                           s0.r[l0.pi[q]] + s0.r[l0.pj[q]];
     }
     for (std::size_t i = 0; i < ss.n; ++i)
       ASSERT_TRUE(same_bits(ss.fx[i], sv.fx[i]) && same_bits(ss.fy[i], sv.fy[i]) && same_bits(ss.tq[i], sv.tq[i])) << i;
     EXPECT_GT(apart, 10) << "batches of pairs all apart";
     EXPECT_GT(mixed, 10) << "batches with contacts";
-    EXPECT_GT(negative_zero, 0) << "the -0 results must occur";
+    if (attraction) EXPECT_GT(attracted, 100) << "pairs apart that attract";
+    else EXPECT_GT(negative_zero, 0) << "the -0 results must occur";
   }
 }
 
