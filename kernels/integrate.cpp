@@ -139,7 +139,8 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
             stq[l] = ps.ft;
           }
         };
-        if (view.by_slot) sums(sum_pairs_by_slot);
+        if (i % 8 == 0 && i / 8 < view.lane_blocks) sum_pairs_lanes(view, i / 8, sfx, sfy, stq);
+        else if (view.by_slot) sums(sum_pairs_by_slot);
         else sums(sum_pairs_by_id);
         _mm512_store_pd(stq, E::rotation ? _mm512_mul_pd(r, _mm512_load_pd(stq)) : zero);
       } else {

@@ -59,10 +59,21 @@ struct PairSumView {
   const double* pres = nullptr;
   const std::int32_t *inc = nullptr, *start = nullptr, *count = nullptr, *pair_start = nullptr;
   bool by_slot = false;
+  // The lane tables (NeighborList::lane_off), or null where they are not current.
+  const std::int32_t *lane_off = nullptr, *lane_start = nullptr;
+  const std::uint8_t* lane_side = nullptr;
+  std::size_t lane_blocks = 0;  // aligned blocks of 8 slots that have them
   PairSumView() = default;
   explicit PairSumView(const NeighborList& l)
       : pres(l.pres.data()), inc(l.inc.data()), start(l.start.data()), count(l.count.data()),
-        pair_start(l.pair_start.data()), by_slot(l.by_slot) {}
+        pair_start(l.pair_start.data()), by_slot(l.by_slot) {
+    if (l.lanes_for == l.builds && !l.lane_start.empty()) {
+      lane_off = l.lane_off.data();
+      lane_start = l.lane_start.data();
+      lane_side = l.lane_side.data();
+      lane_blocks = l.lane_start.size() - 1;
+    }
+  }
 };
 
 // Particle i's entries: [b, e) of the full list through inc, then (owner by id) the
@@ -156,6 +167,41 @@ inline PairSum sum_pairs_by_slot(const PairSumView& l, std::size_t i) {
   return sum_pairs_of_scalar(l, i);
 #endif
 }
+
+#if defined(__AVX512F__)
+// The sums of the 8 slots 8 b .. 8 b + 7 at once, one slot per lane: step k adds each
+// lane's k-th entry, so every lane adds its entries in its own list's order, the order
+// of sum_pairs_of, and gets its bits (a lane past its last entry adds -0.0, which
+// changes no sum). The eight 4-wide entries of a step are loaded as four pairs and
+// transposed into fx, fy and ft vectors; the pj-side lanes' fx and fy are negated by
+// their sign bits. Against eight sums one after the other, no loop exit depends on a
+// particle's count, and three 8-lane chains replace eight 1-lane chains.
+inline void sum_pairs_lanes(const PairSumView& l, std::size_t b, double* fx, double* fy, double* ft) {
+  const double* pres = l.pres;
+  const auto k0 = static_cast<std::size_t>(l.lane_start[b]), k1 = static_cast<std::size_t>(l.lane_start[b + 1]);
+  const __m512i ix = _mm512_setr_epi64(0, 4, 1, 5, 8, 12, 9, 13), it = _mm512_setr_epi64(2, 6, 3, 7, 10, 14, 11, 15);
+  const __m512i sign = _mm512_set1_epi64(static_cast<long long>(0x8000000000000000ull));
+  __m512d ax = _mm512_setzero_pd(), ay = _mm512_setzero_pd(), at = _mm512_setzero_pd();
+  const std::int32_t* o = l.lane_off + 8 * k0;
+  for (std::size_t k = k0; k < k1; ++k, o += 8) {
+    auto pair_of = [&](int a) __attribute__((always_inline)) {
+      return _mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_loadu_pd(pres + o[a])), _mm256_loadu_pd(pres + o[a + 1]), 1);
+    };
+    const __m512d z0 = pair_of(0), z1 = pair_of(2), z2 = pair_of(4), z3 = pair_of(6);
+    const __m512d u0 = _mm512_unpacklo_pd(z0, z1), u1 = _mm512_unpackhi_pd(z0, z1);
+    const __m512d u2 = _mm512_unpacklo_pd(z2, z3), u3 = _mm512_unpackhi_pd(z2, z3);
+    const auto m = static_cast<__mmask8>(l.lane_side[k]);
+    const __m512i ex = _mm512_castpd_si512(_mm512_permutex2var_pd(u0, ix, u2));
+    const __m512i ey = _mm512_castpd_si512(_mm512_permutex2var_pd(u1, ix, u3));
+    ax = _mm512_add_pd(ax, _mm512_castsi512_pd(_mm512_mask_xor_epi64(ex, m, ex, sign)));
+    ay = _mm512_add_pd(ay, _mm512_castsi512_pd(_mm512_mask_xor_epi64(ey, m, ey, sign)));
+    at = _mm512_add_pd(at, _mm512_permutex2var_pd(u0, it, u2));
+  }
+  _mm512_store_pd(fx, ax);
+  _mm512_store_pd(fy, ay);
+  _mm512_store_pd(ft, at);
+}
+#endif
 
 inline PairSum sum_pairs_of(const PairSumView& l, std::size_t i) {
   return l.by_slot ? sum_pairs_by_slot(l, i) : sum_pairs_by_id(l, i);

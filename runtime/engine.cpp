@@ -463,6 +463,9 @@ void Simulation::update_parts() {
       else lo = mid;
     }
     fill(hi);
+    // Cuts at multiples of 8: the finish pass's lane sums take aligned blocks of 8
+    // (NeighborList::lane_off). Moving a cut by at most 4 particles changes no result.
+    for (std::size_t t = 1; t < T; ++t) part_[t] = std::max(part_[t - 1], std::min(n, (part_[t] + 4) / 8 * 8));
   }
   parts_built_ = list_.builds;
 }
@@ -937,7 +940,7 @@ std::size_t Simulation::memory_bytes() const {
     t += b(*v);
   t += b(s.rec) + b(s.id) + b(s.slot_of_id);
   const NeighborList& l = list_;
-  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres);
+  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_start);
   const NeighborScratch& c = scratch_;
   t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
        b(c.pos);

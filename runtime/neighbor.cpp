@@ -692,8 +692,10 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   list.pj.resize(npad);
   list.delta.resize(npad);
   list.partner_id.resize(npairs);
-  list.pres.resize(3 * npad + 1);  // results: written by every evaluation before they are read
+  list.pres.resize(3 * npad + 5);  // results: written by every evaluation before they are read
   list.pres[3 * npad] = 0.0;       // slack: the finish pass's 4-wide loads read one double past a pair
+  list.lane_pad = 3 * npad + 1;    // the lane sums' pad entry: -0.0, which adds nothing to any sum
+  for (std::size_t c = 0; c < 4; ++c) list.pres[list.lane_pad + c] = -0.0;
   for (std::size_t q = npairs; q < npad; ++q) {  // padding lanes: the ghost, no history
     list.pi[q] = static_cast<std::int32_t>(n);
     list.pj[q] = 0;
@@ -827,9 +829,54 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
          }
         });
       }
+  // The finish pass's lane tables (NeighborList::lane_off): a block's steps are its
+  // largest count; each thread fills the blocks of 8 within its blocks of kBlock.
+  list.lanes_for = static_cast<std::size_t>(-1);
+  bool lanes = false;
+  if (list.lane_pad + 4 <= static_cast<std::size_t>(std::numeric_limits<std::int32_t>::max())) {
+    const std::size_t nb8 = n / 8;
+    list.lane_start.resize(nb8 + 1);
+    list.lane_start[0] = 0;
+    for (std::size_t b = 0; b < nb8; ++b) {
+      std::int32_t k = 0;
+      for (std::size_t l = 0; l < 8; ++l) k = std::max(k, list.count[8 * b + l]);
+      list.lane_start[b + 1] = list.lane_start[b] + k;
+    }
+    const auto steps = static_cast<std::size_t>(list.lane_start[nb8]);
+    list.lane_off.resize(8 * steps);
+    list.lane_side.resize(steps);
+    lanes = true;
+    const auto pad = static_cast<std::int32_t>(list.lane_pad);
+    per_thread([&](std::size_t t) {
+      const std::size_t b0 = std::min(nb8, share[t] * (kBlock / 8)), b1 = std::min(nb8, share[t + 1] * (kBlock / 8));
+      for (std::size_t b = b0; b < b1; ++b) {
+        const auto k0 = static_cast<std::size_t>(list.lane_start[b]), k1 = static_cast<std::size_t>(list.lane_start[b + 1]);
+        // Step by step, the 8 lanes' offsets as one contiguous row and the sign bits in a
+        // register (or-ing them into the stored byte lane by lane chained every entry
+        // through a store and a reload: +12% on the whole rebuild).
+        const std::int32_t* in[8];
+        std::size_t cnt[8];
+        for (std::size_t l = 0; l < 8; ++l) {
+          in[l] = list.inc.data() + list.start[8 * b + l];
+          cnt[l] = static_cast<std::size_t>(list.count[8 * b + l]);
+        }
+        std::int32_t* row = list.lane_off.data() + 8 * k0;
+        for (std::size_t e = 0; e < k1 - k0; ++e, row += 8) {
+          unsigned side = 0;
+          for (std::size_t l = 0; l < 8; ++l) {
+            const std::int32_t v = e < cnt[l] ? in[l][e] : -1;
+            row[l] = v < 0 ? pad : 3 * (v >> 1);
+            side |= v < 0 ? 0u : static_cast<unsigned>(v & 1) << l;
+          }
+          list.lane_side[k0 + e] = static_cast<std::uint8_t>(side);
+        }
+      }
+    });
+  }
   // A pair with history that dropped out of the list had separated (its delta would be
   // reset at the next evaluation anyway), so nothing is lost.
   ++list.builds;
+  if (lanes) list.lanes_for = list.builds;
 }
 
 std::vector<std::vector<std::int32_t>> brute_force_neighbors(const ParticleStore& s, const ListPolicy& p) {

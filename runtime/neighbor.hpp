@@ -84,6 +84,18 @@ struct NeighborList {
   double pfy(std::size_t q) const { return pres[3 * q + 1]; }
   double pft(std::size_t q) const { return pres[3 * q + 2]; }
   std::size_t builds = 0;
+  // Lane tables of the finish pass's sums (kernels::sum_pairs_lanes), for the aligned
+  // blocks of 8 slots (slots 8b .. 8b + 7, b < n / 8): block b has K_b steps
+  // [lane_start[b], lane_start[b + 1]), K_b its largest count. Step k holds, per lane l,
+  // the offset in pres of the k-th entry of slot 8b + l (its entries in the full list's
+  // order, so the sum's order), and lane_side[k] a bit per lane: set where that entry is
+  // the pair's pj side (fx, fy negated). A lane with fewer entries points at lane_pad,
+  // four doubles of -0.0, the exact identity of addition. Valid while lanes_for == builds.
+  avec<std::int32_t> lane_off;
+  std::vector<std::uint8_t> lane_side;
+  std::vector<std::int32_t> lane_start;
+  std::size_t lane_pad = 0;
+  std::size_t lanes_for = static_cast<std::size_t>(-1);
 
   std::size_t entries() const { return count.empty() ? 0 : static_cast<std::size_t>(start.back()); }
   std::size_t pairs() const { return pair_start.empty() ? 0 : static_cast<std::size_t>(pair_start.back()); }

@@ -792,6 +792,53 @@ TEST(ContactFinish, SimdBlocksMatchScalarLoopBitForBit) {
   EXPECT_GT(wall_hist, 0.0);
 }
 
+// The finish pass sums aligned blocks of 8 particles in lanes (kernels::sum_pairs_lanes,
+// the rebuild's lane tables): each lane must add its entries in its own list's order and
+// give the one-particle loop's bits, whatever the counts in its block (the shorter lanes
+// add -0.0 pads) and the sides of its entries (pj-side fx and fy negated), on both owner
+// rules, with the attraction's long lists and with contacts only.
+TEST(ContactFinish, LaneSumsMatchTheOneParticleSumBitForBit) {
+#if defined(__AVX512F__)
+  for (const bool attraction : {true, false})
+    for (const auto owner : {PairOwner::Id, PairOwner::Slot}) {
+      SceneConfig sc = newton_scene();
+      sc.effects.attraction = attraction;
+      if (!attraction) sc.epsilon_min = 0.0;
+      EngineOptions o = one_thread();
+      o.pair_owner = owner;
+      Simulation sim(sc, sc.explicit_particles, o);
+      sim.run_steps(40);
+      const NeighborList& l = sim.neighbors();
+      ASSERT_EQ(l.by_slot, owner == PairOwner::Slot);
+      const kernels::PairSumView view(l);
+      const std::size_t n = sim.store().n;
+      ASSERT_EQ(view.lane_blocks, n / 8) << "the lane tables must be current after a run";
+      int padded = 0, flipped = 0, entries = 0;
+      for (std::size_t b = 0; b < view.lane_blocks; ++b) {
+        alignas(64) double fx[8], fy[8], ft[8];
+        kernels::sum_pairs_lanes(view, b, fx, fy, ft);
+        std::int32_t kmax = 0;
+        for (std::size_t q = 0; q < 8; ++q) kmax = std::max(kmax, l.count[8 * b + q]);
+        for (std::size_t q = 0; q < 8; ++q) {
+          const std::size_t i = 8 * b + q;
+          const auto ref = kernels::sum_pairs_of_scalar(view, i);
+          ASSERT_TRUE(same_bits(fx[q], ref.fx) && same_bits(fy[q], ref.fy) && same_bits(ft[q], ref.ft))
+              << (attraction ? "attraction, " : "contacts, ") << (l.by_slot ? "by slot" : "by id") << ", slot " << i
+              << ": " << fx[q] << " " << ref.fx << " " << fy[q] << " " << ref.fy << " " << ft[q] << " " << ref.ft;
+          padded += l.count[i] < kmax;
+          entries += l.count[i];
+          for (std::int32_t e = 0; e < l.count[i]; ++e) flipped += l.inc[static_cast<std::size_t>(l.start[i] + e)] & 1;
+        }
+      }
+      EXPECT_GT(padded, 20) << "lanes shorter than their block's longest";
+      EXPECT_GT(flipped, 100) << "pj-side entries";
+      EXPECT_GT(entries, 400);
+    }
+#else
+  GTEST_SKIP() << "the lane sums are an AVX-512 path";
+#endif
+}
+
 // The engine's own step keeps the mirror histories identical over a longer run (with
 // rebuilds and re-sorts), with and without --deterministic.
 TEST(ContactNewton, MirrorHistoryAfterRun) {
