@@ -830,9 +830,11 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
         });
       }
   // The finish pass's lane tables (NeighborList::lane_off): a block's steps are its
-  // largest count; each thread fills the blocks of 8 within its blocks of kBlock.
+  // largest count; each thread fills the blocks of 8 within its blocks of kBlock. Only
+  // the AVX-512 finish pass reads them, so other targets do not build them.
   list.lanes_for = static_cast<std::size_t>(-1);
   bool lanes = false;
+#if defined(__AVX512F__) && defined(__AVX512VL__)
   if (list.lane_pad + 4 <= static_cast<std::size_t>(std::numeric_limits<std::int32_t>::max())) {
     const std::size_t nb8 = n / 8;
     list.lane_start.resize(nb8 + 1);
@@ -851,28 +853,25 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       const std::size_t b0 = std::min(nb8, share[t] * (kBlock / 8)), b1 = std::min(nb8, share[t + 1] * (kBlock / 8));
       for (std::size_t b = b0; b < b1; ++b) {
         const auto k0 = static_cast<std::size_t>(list.lane_start[b]), k1 = static_cast<std::size_t>(list.lane_start[b + 1]);
-        // Step by step, the 8 lanes' offsets as one contiguous row and the sign bits in a
-        // register (or-ing them into the stored byte lane by lane chained every entry
-        // through a store and a reload: +12% on the whole rebuild).
-        const std::int32_t* in[8];
-        std::size_t cnt[8];
-        for (std::size_t l = 0; l < 8; ++l) {
-          in[l] = list.inc.data() + list.start[8 * b + l];
-          cnt[l] = static_cast<std::size_t>(list.count[8 * b + l]);
-        }
+        // Step by step, the 8 lanes' offsets as one contiguous row (a masked gather of the
+        // lanes' k-th entries) and their sign bits as one mask.
         std::int32_t* row = list.lane_off.data() + 8 * k0;
+        const __m256i st = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(list.start.data() + 8 * b));
+        const __m256i cn = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(list.count.data() + 8 * b));
+        const __m256i vpad = _mm256_set1_epi32(pad), one = _mm256_set1_epi32(1);
         for (std::size_t e = 0; e < k1 - k0; ++e, row += 8) {
-          unsigned side = 0;
-          for (std::size_t l = 0; l < 8; ++l) {
-            const std::int32_t v = e < cnt[l] ? in[l][e] : -1;
-            row[l] = v < 0 ? pad : 3 * (v >> 1);
-            side |= v < 0 ? 0u : static_cast<unsigned>(v & 1) << l;
-          }
-          list.lane_side[k0 + e] = static_cast<std::uint8_t>(side);
+          const __m256i ve = _mm256_set1_epi32(static_cast<std::int32_t>(e));
+          const __mmask8 m = _mm256_cmpgt_epi32_mask(cn, ve);
+          const __m256i v = _mm256_mmask_i32gather_epi32(vpad, m, _mm256_add_epi32(st, ve), list.inc.data(), 4);
+          const __m256i h = _mm256_srli_epi32(v, 1);
+          _mm256_storeu_si256(reinterpret_cast<__m256i*>(row),
+                              _mm256_mask_blend_epi32(m, vpad, _mm256_add_epi32(h, _mm256_slli_epi32(h, 1))));
+          list.lane_side[k0 + e] = static_cast<std::uint8_t>(_mm256_mask_test_epi32_mask(m, v, one));
         }
       }
     });
   }
+#endif
   // A pair with history that dropped out of the list had separated (its delta would be
   // reset at the next evaluation anyway), so nothing is lost.
   ++list.builds;
