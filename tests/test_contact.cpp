@@ -798,7 +798,7 @@ TEST(ContactFinish, SimdBlocksMatchScalarLoopBitForBit) {
 // add -0.0 pads) and the sides of its entries (pj-side fx and fy negated), on both owner
 // rules, with the attraction's long lists and with contacts only.
 TEST(ContactFinish, LaneSumsMatchTheOneParticleSumBitForBit) {
-#if defined(__AVX512F__)
+#if defined(__AVX512F__) && defined(__AVX512VL__)
   for (const bool attraction : {true, false})
     for (const auto owner : {PairOwner::Id, PairOwner::Slot}) {
       SceneConfig sc = newton_scene();
@@ -835,7 +835,7 @@ TEST(ContactFinish, LaneSumsMatchTheOneParticleSumBitForBit) {
       EXPECT_GT(entries, 400);
     }
 #else
-  GTEST_SKIP() << "the lane sums are an AVX-512 path";
+  GTEST_SKIP() << "the lane sums are an AVX-512 (F and VL) path";
 #endif
 }
 
