@@ -329,11 +329,100 @@ inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, s
   return dx * dx + dy * dy < c * c;
 }
 
+#if defined(__AVX512F__)
+// sort_by_id's register sort of cnt <= 8 NREG items (NREG = 1, 2, 4 or 8 registers), one
+// instantiation per register count, so that every register index is a constant and the
+// runs never leave the registers.
+template <unsigned NREG>
+inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me) {
+  // The items, sorted in registers: each group of 8 by a sorting network (Knuth's
+  // 19 comparators in 6 layers), then the sorted groups merged pairwise (bitonic
+  // merges) into one run. Each in-register layer pairs every lane with its partner (a
+  // permute) and keeps the min in the lower lane, the max in the upper. The keys are
+  // the items with their halves swapped (id high, slot low), so unsigned 64-bit order
+  // is id order (ids are distinct and non-negative); unused lanes hold ~0 and sort
+  // last. No store and reload in between: the rank sort that this replaced wrote each
+  // item to its place on the stack and copied the run back, and that reload stalled
+  // on store forwarding (a third of the rebuild's per-particle phase in
+  // paper-mono-soft). With the attraction a monosized bed's lists hold about 57
+  // entries: the rank count was 10% of the whole run there, so the registers take up
+  // to 64 (the rank count below is still used beyond).
+  static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
+  constexpr unsigned nreg = NREG;  // a power of two, for the merges
+  auto live_of = [&](unsigned r) {
+    const unsigned lo = 8 * r;
+    return static_cast<__mmask8>(cnt >= lo + 8 ? 0xFFu : cnt > lo ? (1u << (cnt - lo)) - 1u : 0u);
+  };
+  auto layer = [](__m512i& v, __m512i perm, __mmask8 upper) __attribute__((always_inline)) {
+    const __m512i w = _mm512_permutexvar_epi64(perm, v);
+    v = _mm512_mask_blend_epi64(upper, _mm512_min_epu64(v, w), _mm512_max_epu64(v, w));
+  };
+  auto clean8 = [&](__m512i& v) __attribute__((always_inline)) {  // a bitonic register, sorted
+    layer(v, _mm512_setr_epi64(4, 5, 6, 7, 0, 1, 2, 3), 0xF0);
+    layer(v, _mm512_setr_epi64(2, 3, 0, 1, 6, 7, 4, 5), 0xCC);
+    layer(v, _mm512_setr_epi64(1, 0, 3, 2, 5, 4, 7, 6), 0xAA);
+  };
+  __m512i v[nreg];
+  for (unsigned r = 0; r < nreg; ++r) {
+    const __mmask8 live = live_of(r);
+    const __m512i x = _mm512_mask_loadu_epi64(_mm512_set1_epi64(-1), live, b + 8 * r);
+    v[r] = _mm512_mask_ror_epi64(x, live, x, 32);  // (id, slot) -> key with the id high
+    layer(v[r], _mm512_setr_epi64(2, 3, 0, 1, 6, 7, 4, 5), 0xCC);  // (0,2) (1,3) (4,6) (5,7)
+    layer(v[r], _mm512_setr_epi64(4, 5, 6, 7, 0, 1, 2, 3), 0xF0);  // (0,4) (1,5) (2,6) (3,7)
+    layer(v[r], _mm512_setr_epi64(1, 0, 3, 2, 5, 4, 7, 6), 0xAA);  // (0,1) (2,3) (4,5) (6,7)
+    layer(v[r], _mm512_setr_epi64(0, 1, 4, 5, 2, 3, 6, 7), 0x30);  // (2,4) (3,5)
+    layer(v[r], _mm512_setr_epi64(0, 4, 2, 6, 1, 5, 3, 7), 0x50);  // (1,4) (3,6)
+    layer(v[r], _mm512_setr_epi64(0, 2, 1, 4, 3, 6, 5, 7), 0x54);  // (1,2) (3,4) (5,6)
+  }
+  // Merges the sorted runs v[o, o + k) and v[o + k, o + 2k) (k registers each): the
+  // first against the second reversed gives the smaller and the larger halves as two
+  // bitonic runs, which half-cleaners then sort (across registers, then within).
+  const __m512i reverse = _mm512_setr_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+  auto merge = [&](unsigned o, unsigned k) __attribute__((always_inline)) {
+    __m512i lo[4], hi[4];
+    for (unsigned i = 0; i < k; ++i) {
+      const __m512i x = v[o + i], y = _mm512_permutexvar_epi64(reverse, v[o + 2 * k - 1 - i]);
+      lo[i] = _mm512_min_epu64(x, y);
+      hi[i] = _mm512_max_epu64(x, y);
+    }
+    for (unsigned i = 0; i < k; ++i) {
+      v[o + i] = lo[i];
+      v[o + k + i] = hi[i];
+    }
+    for (unsigned h = 0; h < 2; ++h) {
+      __m512i* w = v + o + h * k;
+      // Half-cleaners across the k registers (register distance d), then within each.
+      for (unsigned d = k / 2; d >= 1; d /= 2)
+        for (unsigned i = 0; i < k; ++i)
+          if ((i & d) == 0) {
+            const __m512i x = _mm512_min_epu64(w[i], w[i + d]), y = _mm512_max_epu64(w[i], w[i + d]);
+            w[i] = x;
+            w[i + d] = y;
+          }
+      for (unsigned i = 0; i < k; ++i) clean8(w[i]);
+    }
+  };
+  for (unsigned k = 1; k < nreg; k *= 2)
+    for (unsigned o = 0; o < nreg; o += 2 * k) merge(o, k);
+  const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
+  const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
+  std::int32_t below = 0;
+  for (unsigned r = 0; r < nreg; ++r) {
+    const __mmask8 live = live_of(r);
+    const __m512i items = _mm512_ror_epi64(v[r], 32);  // back to (id, slot)
+    _mm512_mask_storeu_epi64(b + 8 * r, live, items);
+    // The ids (low halves) below `me`: the partners that own the pair.
+    below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
+  }
+  return below;
+}
+#endif
+
 // Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct), and
 // returns how many ids are below `me` (the partners that own the pair).
-// - up to 32 with AVX-512: sorting networks and bitonic merges in registers (below);
+// - up to 64 with AVX-512: sorting networks and bitonic merges in registers (below);
 // - up to 12 otherwise: insertion sort, the common contacts-only lists;
-// - up to 96 (the attraction's lists of about 30): each item's rank is the number of
+// - up to 96 (the attraction's lists of about 30 pairs, 60 entries): each item's rank is the number of
 //   smaller ids, counted without branches over a contiguous copy of the ids (the compiler
 //   vectorizes the count), and the item goes straight to its place. Insertion sort's
 //   mispredicted exits made the sort twice the candidate scan with the attraction on.
@@ -372,86 +461,12 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
     return count_below(b, n, me);
   }
 #if defined(__AVX512F__)
-  if (n <= 32) {
-    // Up to 32 items, sorted in registers: each group of 8 by a sorting network (Knuth's
-    // 19 comparators in 6 layers), then the sorted groups merged pairwise (bitonic
-    // merges) into one run. Each in-register layer pairs every lane with its partner (a
-    // permute) and keeps the min in the lower lane, the max in the upper. The keys are
-    // the items with their halves swapped (id high, slot low), so unsigned 64-bit order
-    // is id order (ids are distinct and non-negative); unused lanes hold ~0 and sort
-    // last. No store and reload in between: the rank sort that this replaced wrote each
-    // item to its place on the stack and copied the run back, and that reload stalled
-    // on store forwarding (a third of the rebuild's per-particle phase in
-    // paper-mono-soft; the rank count below is still used beyond 32).
-    static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
+  if (n <= 64) {
     const auto cnt = static_cast<unsigned>(n);
-    const unsigned nreg = cnt <= 8 ? 1 : cnt <= 16 ? 2 : 4;  // a power of two, for the merges
-    auto live_of = [&](unsigned r) {
-      const unsigned lo = 8 * r;
-      return static_cast<__mmask8>(cnt >= lo + 8 ? 0xFFu : cnt > lo ? (1u << (cnt - lo)) - 1u : 0u);
-    };
-    auto layer = [](__m512i& v, __m512i perm, __mmask8 upper) __attribute__((always_inline)) {
-      const __m512i w = _mm512_permutexvar_epi64(perm, v);
-      v = _mm512_mask_blend_epi64(upper, _mm512_min_epu64(v, w), _mm512_max_epu64(v, w));
-    };
-    auto clean8 = [&](__m512i& v) __attribute__((always_inline)) {  // a bitonic register, sorted
-      layer(v, _mm512_setr_epi64(4, 5, 6, 7, 0, 1, 2, 3), 0xF0);
-      layer(v, _mm512_setr_epi64(2, 3, 0, 1, 6, 7, 4, 5), 0xCC);
-      layer(v, _mm512_setr_epi64(1, 0, 3, 2, 5, 4, 7, 6), 0xAA);
-    };
-    __m512i v[4];
-    for (unsigned r = 0; r < nreg; ++r) {
-      const __mmask8 live = live_of(r);
-      const __m512i x = _mm512_mask_loadu_epi64(_mm512_set1_epi64(-1), live, b + 8 * r);
-      v[r] = _mm512_mask_ror_epi64(x, live, x, 32);  // (id, slot) -> key with the id high
-      layer(v[r], _mm512_setr_epi64(2, 3, 0, 1, 6, 7, 4, 5), 0xCC);  // (0,2) (1,3) (4,6) (5,7)
-      layer(v[r], _mm512_setr_epi64(4, 5, 6, 7, 0, 1, 2, 3), 0xF0);  // (0,4) (1,5) (2,6) (3,7)
-      layer(v[r], _mm512_setr_epi64(1, 0, 3, 2, 5, 4, 7, 6), 0xAA);  // (0,1) (2,3) (4,5) (6,7)
-      layer(v[r], _mm512_setr_epi64(0, 1, 4, 5, 2, 3, 6, 7), 0x30);  // (2,4) (3,5)
-      layer(v[r], _mm512_setr_epi64(0, 4, 2, 6, 1, 5, 3, 7), 0x50);  // (1,4) (3,6)
-      layer(v[r], _mm512_setr_epi64(0, 2, 1, 4, 3, 6, 5, 7), 0x54);  // (1,2) (3,4) (5,6)
-    }
-    // Merges the sorted runs v[o, o + k) and v[o + k, o + 2k) (k registers each): the
-    // first against the second reversed gives the smaller and the larger halves as two
-    // bitonic runs, which half-cleaners then sort (across registers, then within).
-    const __m512i reverse = _mm512_setr_epi64(7, 6, 5, 4, 3, 2, 1, 0);
-    auto merge = [&](unsigned o, unsigned k) __attribute__((always_inline)) {
-      __m512i lo[2], hi[2];
-      for (unsigned i = 0; i < k; ++i) {
-        const __m512i x = v[o + i], y = _mm512_permutexvar_epi64(reverse, v[o + 2 * k - 1 - i]);
-        lo[i] = _mm512_min_epu64(x, y);
-        hi[i] = _mm512_max_epu64(x, y);
-      }
-      for (unsigned i = 0; i < k; ++i) {
-        v[o + i] = lo[i];
-        v[o + k + i] = hi[i];
-      }
-      for (unsigned h = 0; h < 2; ++h) {
-        __m512i* w = v + o + h * k;
-        if (k == 2) {
-          const __m512i x = _mm512_min_epu64(w[0], w[1]), y = _mm512_max_epu64(w[0], w[1]);
-          w[0] = x;
-          w[1] = y;
-        }
-        for (unsigned i = 0; i < k; ++i) clean8(w[i]);
-      }
-    };
-    if (nreg >= 2) merge(0, 1);
-    if (nreg == 4) {
-      merge(2, 1);
-      merge(0, 2);
-    }
-    const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
-    const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
-    std::int32_t below = 0;
-    for (unsigned r = 0; r < nreg; ++r) {
-      const __mmask8 live = live_of(r);
-      const __m512i items = _mm512_ror_epi64(v[r], 32);  // back to (id, slot)
-      _mm512_mask_storeu_epi64(b + 8 * r, live, items);
-      // The ids (low halves) below `me`: the partners that own the pair.
-      below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
-    }
-    return below;
+    if (cnt <= 8) return sort_in_registers<1>(b, cnt, me);
+    if (cnt <= 16) return sort_in_registers<2>(b, cnt, me);
+    if (cnt <= 32) return sort_in_registers<4>(b, cnt, me);
+    return sort_in_registers<8>(b, cnt, me);
   }
 #endif
   if (n > 12) {

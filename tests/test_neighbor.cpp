@@ -283,7 +283,7 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
 // against the ring's order (so the grid hands the candidates over out of id order),
 // on both owner rules, with and without a re-sort.
 TEST(Neighbor, EveryListLengthComesOutSortedAndComplete) {
-  for (std::size_t k = 0; k <= 40; ++k)
+  for (std::size_t k = 0; k <= 100; ++k)  // every sort path: registers to 64, ranks to 96, std::sort beyond
     for (const bool by_slot : {false, true})
       for (const bool resort : {false, true}) {
         const std::string what = std::to_string(k) + " ring disks" + (by_slot ? ", owner by slot" : ", owner by id") +
