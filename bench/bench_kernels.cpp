@@ -10,6 +10,7 @@
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cstdlib>
@@ -109,8 +110,21 @@ void BM_PairKernel(benchmark::State& st) {
 void BM_NeighborBuild(benchmark::State& st) {
   Prepared& p = prepared(static_cast<int>(st.range(0)));
   st.SetLabel(kScenes[st.range(0)]);
-  ParticleStore s = p.sim->store();
-  NeighborList l = p.sim->neighbors();
+  // Eight states 20 steps apart (about one rebuild interval), rebuilt in turn, each with
+  // the list it had: rebuilding one state over and over let the branch predictors learn
+  // its every decision, and its data stay in the caches, which a run never sees. On
+  // paper-mono-soft that measured 440-470 us against 580-630 us for eight states (and
+  // 490-510 us for eight copies of one state: a sixth of the difference is memory, the
+  // rest the predictors). Fewer states beyond 5000 particles, to bound the copies.
+  const int nstates = static_cast<int>(std::clamp<std::size_t>(40000 / std::max<std::size_t>(p.sim->store().n, 1), 1, 8));
+  std::vector<ParticleStore> ss;
+  std::vector<NeighborList> ls;
+  for (int k = 0; k < nstates; ++k) {
+    if (k) p.sim->run_steps(20);
+    ss.push_back(p.sim->store());
+    ls.push_back(p.sim->neighbors());
+  }
+  ParticleStore& s = ss[0];
   ListPolicy pol;
   pol.attraction = p.sim->effects().attraction;
   pol.cutoff_factor = p.scene.cutoff_factor;
@@ -120,7 +134,12 @@ void BM_NeighborBuild(benchmark::State& st) {
   pol.r_max = p.scene.radius_max;
   tbb::task_arena arena(static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1)));
   NeighborScratch scratch;  // as in the engine: buffers reused between builds
-  for (auto _ : st) arena.execute([&] { rebuild_neighbors(s, l, pol, false, scratch); });
+  std::size_t it = 0;
+  for (auto _ : st) {
+    const std::size_t k = it++ % ss.size();
+    arena.execute([&] { rebuild_neighbors(ss[k], ls[k], pol, false, scratch); });
+  }
+  st.counters["states"] = static_cast<double>(ss.size());
   st.counters["particles_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
 }
