@@ -95,6 +95,12 @@ if(DEMPACK_BUILD_BENCH)
       add_test(NAME bench_smoke COMMAND dempack_bench --benchmark_min_time=0.01)
       set_tests_properties(bench_smoke PROPERTIES TIMEOUT 300
                            ENVIRONMENT "DEMPACK_BENCH_N=300;DEMPACK_BENCH_WARM_MS=1")
+      find_package(Python3 COMPONENTS Interpreter)
+      if(Python3_Interpreter_FOUND)
+        # The LAMMPS comparison's log parser and tables (it runs no engine).
+        add_test(NAME compare_lammps_self_test
+                 COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/bench/compare_lammps.py --self-test)
+      endif()
     endif()
   endif()
 endif()

@@ -11,8 +11,12 @@ Differences that remain (see README, Performance): LAMMPS has one friction coeff
 pair's effective mass (exact for monosized pairs; damping is negligible in this scene),
 and its LJ overlay also acts inside contact (dempack's attraction stops at contact).
 
+Besides the loop table it prints where each engine's loop goes: LAMMPS's end-of-run
+sections (Pair, Neigh, Modify, ...) against dempack's phase times, and the list builds.
+
 Usage: bench/compare_lammps.py [--repeats 3] [--threads 1,2] [--scenes mono-soft,...]
                                 [--steps 15000] [--out out/compare]
+       bench/compare_lammps.py --render out/compare/compare.json | --self-test
 """
 import argparse
 import json
@@ -61,7 +65,24 @@ def run_lammps(scene, ranks, steps, workdir):
     if not m:
         raise RuntimeError("no 'Loop time' line in the LAMMPS log")
     lost = re.search(r"CHECK: final N = (\d+)", log)
-    return float(m.group(1)), int(m.group(4)), int(lost.group(1)) if lost else None
+    return float(m.group(1)), int(m.group(4)), int(lost.group(1)) if lost else None, lammps_phases(log)
+
+
+def lammps_phases(log):
+    """The end-of-run table's average seconds per section (Pair, Neigh, Comm, Output,
+    Modify, Other) and the neighbour list builds, from a LAMMPS log; None where absent."""
+    ph = {}
+    for sec in ("Pair", "Neigh", "Comm", "Output", "Modify"):
+        m = re.search(rf"^{sec}\s*\|\s*[0-9.eE+-]+\s*\|\s*([0-9.eE+-]+)\s*\|", log, re.M)
+        if m:
+            ph[sec] = float(m.group(1))
+    m = re.search(r"^Other\s*\|\s*\|\s*([0-9.eE+-]+)", log, re.M)
+    if m:
+        ph["Other"] = float(m.group(1))
+    m = re.search(r"Neighbor list builds = (\d+)", log)
+    if m:
+        ph["builds"] = int(m.group(1))
+    return ph if {"Pair", "Neigh", "Modify"} <= ph.keys() else None
 
 
 def run_dempack(binary, scene, threads, steps, outdir):
@@ -75,8 +96,11 @@ def run_dempack(binary, scene, threads, steps, outdir):
         args += ["--set", s]
     subprocess.run(args, check=True, stdout=subprocess.DEVNULL)
     j = json.load(open(os.path.join(outdir, "summary.json")))
-    loop = sum(j["phase_times_s"][k] for k in ("pair", "neighbor", "sort", "integrate"))
-    return loop, j["n_particles"], j["particles_outside_box"], j["threads"]
+    pt = j["phase_times_s"]
+    loop = sum(pt[k] for k in ("pair", "neighbor", "sort", "integrate"))
+    phases = {"pair": pt["pair"], "neighbor": pt["neighbor"] + pt["sort"], "integrate": pt["integrate"],
+              "builds": j.get("neighbor", {}).get("list_builds")}
+    return loop, j["n_particles"], j["particles_outside_box"], j["threads"], phases
 
 
 def core_to_core_ns(bench):
@@ -94,7 +118,7 @@ def core_to_core_ns(bench):
         return None
 
 
-def render(header, scenes, threads, times, n_of, steps):
+def render(header, scenes, threads, times, n_of, steps, phases=None):
     """The markdown table and its rows from the loop times of every repeat.
 
     The machine's speed drifts within minutes, by as much as the engines differ, and a
@@ -131,7 +155,44 @@ def render(header, scenes, threads, times, n_of, steps):
               "ratios within each repeat, whose runs are adjacent in time."]
     if gains:
         lines += ["", "dempack's own gain over its one-thread loop: " + ", ".join(gains) + "."]
+    if phases:
+        lines += ["", phase_table(scenes, threads, phases)]
     return "\n".join(lines) + "\n", rows
+
+
+def phase_table(scenes, threads, phases):
+    """Where each engine's loop goes: LAMMPS's end-of-run sections against dempack's
+    phase times, medians over the repeats, with the ratio of the medians per phase.
+
+    Pair is the pair forces (dempack: the pair kernel; its sums are in the finish pass);
+    Neigh the neighbour lists (dempack: rebuilds with the Morton re-sort); Modify the
+    fixes (integration, gravity, damping, walls), which dempack's finish pass does with
+    the pair sums. LAMMPS's Comm, Output and Other are listed apart."""
+    def med(key, name):
+        v = [p[name] for p in phases.get(key, []) if p and p.get(name) is not None]
+        return statistics.median(v) if v else None
+
+    def cell(lv, dv):
+        if lv is None or dv is None:
+            return "n/a | n/a"
+        return f"{lv:.2f} / {dv:.2f} | {lv / dv:.1f}x" if dv > 0 else f"{lv:.2f} / {dv:.2f} | n/a"
+
+    out = ["Where the loop goes (seconds, medians over the repeats; LAMMPS / dempack, and their ratio):", "",
+           "| scene | threads/ranks | pair forces | ratio | neighbour lists | ratio | integration and walls | ratio "
+           "| LAMMPS Comm + Output + Other | list builds (LAMMPS / dempack) |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for sc in scenes:
+        for t in threads:
+            lk, dk = (sc, t, "lammps"), (sc, t, "dempack")
+            if not phases.get(lk) or not phases.get(dk):
+                continue
+            rest = [sum(p.get(k, 0.0) for k in ("Comm", "Output", "Other")) for p in phases[lk] if p]
+            lb, db = med(lk, "builds"), med(dk, "builds")
+            builds = f"{lb:.0f} / {db:.0f}" if lb is not None and db is not None else "n/a"
+            rest_s = f"{statistics.median(rest):.2f}" if rest else "n/a"
+            out.append(f"| {sc} | {t} | {cell(med(lk, 'Pair'), med(dk, 'pair'))} | {cell(med(lk, 'Neigh'), med(dk, 'neighbor'))} "
+                       f"| {cell(med(lk, 'Modify'), med(dk, 'integrate'))} | {rest_s} | {builds} |")
+    return "\n".join(out)
 
 
 def rerender(path):
@@ -153,8 +214,53 @@ def rerender(path):
     for r in d["rows"]:
         n_of[(r["scene"], r["threads_or_ranks"])] = r["n"]
     steps = d.get("steps") or int(re.search(r"; (\d+) steps", d["header"]).group(1))
-    md, _ = render(d["header"], scenes, threads, times, n_of, steps)
+    phases = {}
+    for k, v in d.get("phases", {}).items():  # absent in the files of earlier versions
+        sc, t, eng = k.rsplit("/", 2)
+        phases[(sc, int(t), eng)] = v
+    md, _ = render(d["header"], scenes, threads, times, n_of, steps, phases)
     print(md)
+
+
+# The end of a LAMMPS (29 Sep 2021, Debian 12) log of this deck (paper mono-soft, 15000 steps, 1 rank), for
+# --self-test.
+SAMPLE_LOG = """Loop time of 5.32242 on 1 procs for 15000 steps with 5000 atoms
+
+MPI task timing breakdown:
+Section |  min time  |  avg time  |  max time  |%varavg| %total
+---------------------------------------------------------------
+Pair    | 2.0839     | 2.0839     | 2.0839     |   0.0 | 39.15
+Neigh   | 0.71949    | 0.71949    | 0.71949    |   0.0 | 13.52
+Comm    | 0.01883    | 0.01883    | 0.01883    |   0.0 |  0.35
+Output  | 0.038215   | 0.038215   | 0.038215   |   0.0 |  0.72
+Modify  | 2.3133     | 2.3133     | 2.3133     |   0.0 | 43.46
+Other   |            | 0.1487     |            |       |  2.79
+
+Total # of neighbors = 28391
+Neighbor list builds = 1775
+Dangerous builds = 0
+"""
+
+
+def self_test():
+    """Checks the log parser and the tables on the sample (no engine is run)."""
+    ph = lammps_phases(SAMPLE_LOG)
+    want = {"Pair": 2.0839, "Neigh": 0.71949, "Comm": 0.01883, "Output": 0.038215, "Modify": 2.3133, "Other": 0.1487,
+            "builds": 1775}
+    assert ph == want, f"lammps_phases: {ph} != {want}"
+    assert lammps_phases("Loop time of 1 on 1 procs for 1 steps with 1 atoms\n") is None
+    key = ("mono-soft", 1)
+    times = {key + ("lammps",): [5.32242, 5.5], key + ("dempack",): [1.6, 1.5]}
+    phases = {key + ("lammps",): [ph, ph], key + ("dempack",): [{"pair": 0.5, "neighbor": 0.7, "integrate": 0.5, "builds": 831}] * 2}
+    md, rows = render("header", ["mono-soft"], [1], times, {key: 5000}, 15000, phases)
+    assert abs(rows[0]["ratio"] - statistics.median([5.32242 / 1.6, 5.5 / 1.5])) < 1e-12, rows[0]
+    line = next(l for l in md.splitlines() if l.startswith("| mono-soft | 1 | 2.08 / 0.50"))
+    cols = [c.strip() for c in line.strip("|").split("|")]
+    assert cols[3] == "4.2x" and cols[4] == "0.72 / 0.70" and cols[5] == "1.0x" and cols[7] == "4.6x", cols
+    assert cols[8] == "0.21" and cols[9] == "1775 / 831", cols
+    md_old, _ = render("header", ["mono-soft"], [1], times, {key: 5000}, 15000)  # files without phases
+    assert "Where the loop goes" not in md_old
+    print("compare: self-test passed")
 
 
 def main():
@@ -169,7 +275,11 @@ def main():
                     help="the benchmark binary, for the core-to-core latency recorded with each repeat")
     ap.add_argument("--render", metavar="COMPARE_JSON",
                     help="print the table of an earlier run's compare.json again, and run nothing")
+    ap.add_argument("--self-test", action="store_true", help="check the parsers and tables on a sample, run nothing")
     a = ap.parse_args()
+    if a.self_test:
+        self_test()
+        return
     if a.render:
         rerender(a.render)
         return
@@ -189,6 +299,7 @@ def main():
         shutil.copy(os.path.join(PEERS, f), work)
 
     times = {}  # (scene, threads, engine) -> [loop seconds]
+    phases = {}  # (scene, threads, engine) -> [per-phase seconds and list builds of each repeat]
     info = {}
     t0 = time.time()
     total = a.repeats * len(scenes) * len(threads)
@@ -197,10 +308,12 @@ def main():
     for r in range(a.repeats):
         for s in scenes:
             for t in threads:
-                lt, n, kept = run_lammps(s, t, a.steps, work)
+                lt, n, kept, lph = run_lammps(s, t, a.steps, work)
                 times.setdefault((s, t, "lammps"), []).append(lt)
-                dt, dn, outside, dthreads = run_dempack(a.dempack, s, t, a.steps, os.path.join(work, "dempack"))
+                phases.setdefault((s, t, "lammps"), []).append(lph)
+                dt, dn, outside, dthreads, dph = run_dempack(a.dempack, s, t, a.steps, os.path.join(work, "dempack"))
                 times.setdefault((s, t, "dempack"), []).append(dt)
+                phases.setdefault((s, t, "dempack"), []).append(dph)
                 info[(s, t)] = {"n": n, "lammps_final_n": kept, "dempack_outside": outside, "dempack_threads": dthreads}
                 done += 1
                 print(f"compare: [{done}/{total}] repeat {r + 1} {s} x{t}: LAMMPS {lt:.2f} s, dempack {dt:.2f} s "
@@ -220,13 +333,14 @@ def main():
         header += (f" Core-to-core round trip (BM_CoreToCore) before the first repeat and after each: "
                    f"{', '.join(str(v) for v in known)} ns.")
     n_of = {(s, t): info[(s, t)]["n"] for s in scenes for t in threads}
-    md, rows = render(header, scenes, threads, times, n_of, a.steps)
+    md, rows = render(header, scenes, threads, times, n_of, a.steps, phases)
     for r in rows:
         r.update(info[(r["scene"], r["threads_or_ranks"])])
     print(md)
     open(os.path.join(a.out, "compare.md"), "w").write(md)
     json.dump({"header": header, "steps": a.steps, "rows": rows, "core_to_core_round_trip_ns": c2c,
-               "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()}},
+               "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()},
+               "phases": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in phases.items()}},
               open(os.path.join(a.out, "compare.json"), "w"), indent=2)
     print(f"compare: wrote {a.out}/compare.md and compare.json", file=sys.stderr)
     shutil.rmtree(work, ignore_errors=True)
