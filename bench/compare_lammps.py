@@ -16,7 +16,7 @@ sections (Pair, Neigh, Modify, ...) against dempack's phase times, and the list 
 
 Usage: bench/compare_lammps.py [--repeats 3] [--threads 1,2] [--scenes mono-soft,...]
                                 [--steps 15000] [--out out/compare]
-       bench/compare_lammps.py --render out/compare/compare.json | --self-test
+       bench/compare_lammps.py --render out/compare/compare.json [--plot phases.png] | --self-test
 """
 import argparse
 import json
@@ -195,7 +195,7 @@ def phase_table(scenes, threads, phases):
     return "\n".join(out)
 
 
-def rerender(path):
+def rerender(path, plot=None):
     """Prints the table of an earlier run's compare.json again (with this script's
     statistics), without running anything."""
     try:
@@ -220,6 +220,63 @@ def rerender(path):
         phases[(sc, int(t), eng)] = v
     md, _ = render(d["header"], scenes, threads, times, n_of, steps, phases)
     print(md)
+    if plot and phases:
+        plot_phases(scenes, threads, phases, plot)
+
+
+def plot_phases(scenes, threads, phases, path):
+    """Stacked bars of each engine's loop by phase (medians over the repeats), one panel
+    per thread/rank count: LAMMPS's Pair, Neigh, Modify and the rest beside dempack's
+    pair, neighbour and finish-pass times. Needs matplotlib; says so and returns False
+    where it is missing."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("compare: no figure: matplotlib is missing (Debian: apt-get install python3-matplotlib, "
+              "and run this script with /usr/bin/python3)", file=sys.stderr)
+        return False
+
+    def med(key, name):
+        v = [p.get(name) for p in phases.get(key, []) if p and p.get(name) is not None]
+        return statistics.median(v) if v else 0.0
+
+    parts = [("pair forces", "Pair", "pair", "#4c72b0"), ("neighbour lists", "Neigh", "neighbor", "#dd8452"),
+             ("integration, walls (dempack: with the pair sums)", "Modify", "integrate", "#55a868")]
+    fig, axes = plt.subplots(1, len(threads), figsize=(5.2 * len(threads), 4.2), squeeze=False)
+    for ax, t in zip(axes[0], threads):
+        xs = []
+        for i, sc in enumerate(scenes):
+            for j, eng in enumerate(("lammps", "dempack")):
+                key = (sc, t, eng)
+                if not phases.get(key):
+                    continue
+                x = 3 * i + j
+                xs.append((x, sc, eng))
+                bottom = 0.0
+                for label, lk, dk, color in parts:
+                    v = med(key, lk if eng == "lammps" else dk)
+                    ax.bar(x, v, bottom=bottom, color=color, label=label if (i, j) == (0, 0) else None,
+                           hatch="//" if eng == "lammps" else None, edgecolor="white")
+                    bottom += v
+                if eng == "lammps":
+                    rest = statistics.median([sum(p.get(k, 0.0) for k in ("Comm", "Output", "Other"))
+                                              for p in phases[key] if p] or [0.0])
+                    ax.bar(x, rest, bottom=bottom, color="#8c8c8c", hatch="//", edgecolor="white",
+                           label="LAMMPS Comm, Output, Other" if i == 0 else None)
+        ax.set_xticks([x for x, _, _ in xs])
+        ax.set_xticklabels([f"{sc}\n{'LAMMPS' if eng == 'lammps' else 'dempack'}" for _, sc, eng in xs],
+                           rotation=90, fontsize=7)
+        ax.set_ylabel("loop time (s)")
+        ax.set_title(f"{t} thread{'s' if t > 1 else ''} / rank{'s' if t > 1 else ''} (hatched: LAMMPS)")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"compare: wrote {path}", file=sys.stderr)
+    return True
 
 
 # The end of a LAMMPS (29 Sep 2021, Debian 12) log of this deck (paper mono-soft, 15000 steps, 1 rank), for
@@ -260,6 +317,13 @@ def self_test():
     assert cols[8] == "0.21" and cols[9] == "1775 / 831", cols
     md_old, _ = render("header", ["mono-soft"], [1], times, {key: 5000}, 15000)  # files without phases
     assert "Where the loop goes" not in md_old
+    try:
+        import matplotlib  # noqa: F401  (the figure is checked where it can be drawn)
+        png = os.path.join(tempfile.mkdtemp(prefix="dempack-compare-test-"), "phases.png")
+        assert plot_phases(["mono-soft"], [1], phases, png) and os.path.getsize(png) > 1000, "no figure"
+        shutil.rmtree(os.path.dirname(png), ignore_errors=True)
+    except ImportError:
+        print("compare: self-test: matplotlib missing, figure not checked", file=sys.stderr)
     print("compare: self-test passed")
 
 
@@ -276,12 +340,14 @@ def main():
     ap.add_argument("--render", metavar="COMPARE_JSON",
                     help="print the table of an earlier run's compare.json again, and run nothing")
     ap.add_argument("--self-test", action="store_true", help="check the parsers and tables on a sample, run nothing")
+    ap.add_argument("--plot", metavar="PNG", help="also draw each engine's loop by phase (default after a run: "
+                    "OUT/compare_phases.png, if matplotlib is there)")
     a = ap.parse_args()
     if a.self_test:
         self_test()
         return
     if a.render:
-        rerender(a.render)
+        rerender(a.render, a.plot)
         return
     scenes = a.scenes.split(",")
     for s in scenes:
@@ -343,6 +409,7 @@ def main():
                "phases": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in phases.items()}},
               open(os.path.join(a.out, "compare.json"), "w"), indent=2)
     print(f"compare: wrote {a.out}/compare.md and compare.json", file=sys.stderr)
+    plot_phases(scenes, threads, phases, a.plot or os.path.join(a.out, "compare_phases.png"))
     shutil.rmtree(work, ignore_errors=True)
 
 
