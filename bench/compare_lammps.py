@@ -160,6 +160,13 @@ def render(header, scenes, threads, times, n_of, steps, phases=None):
     return "\n".join(lines) + "\n", rows
 
 
+def phase_median(phases, key, name):
+    """The median over the repeats of one phase (or the list builds) of one engine's runs
+    of one scene and thread count; None where no repeat has it."""
+    v = [p[name] for p in phases.get(key, []) if p and p.get(name) is not None]
+    return statistics.median(v) if v else None
+
+
 def phase_table(scenes, threads, phases):
     """Where each engine's loop goes: LAMMPS's end-of-run sections against dempack's
     phase times, medians over the repeats, with the ratio of the medians per phase.
@@ -169,8 +176,7 @@ def phase_table(scenes, threads, phases):
     fixes (integration, gravity, damping, walls), which dempack's finish pass does with
     the pair sums. LAMMPS's Comm, Output and Other are listed apart."""
     def med(key, name):
-        v = [p[name] for p in phases.get(key, []) if p and p.get(name) is not None]
-        return statistics.median(v) if v else None
+        return phase_median(phases, key, name)
 
     def cell(lv, dv):
         if lv is None or dv is None:
@@ -239,8 +245,8 @@ def plot_phases(scenes, threads, phases, path):
         return False
 
     def med(key, name):
-        v = [p.get(name) for p in phases.get(key, []) if p and p.get(name) is not None]
-        return statistics.median(v) if v else 0.0
+        v = phase_median(phases, key, name)
+        return 0.0 if v is None else v
 
     parts = [("pair forces", "Pair", "pair", "#4c72b0"), ("neighbour lists", "Neigh", "neighbor", "#dd8452"),
              ("integration, walls (dempack: with the pair sums)", "Modify", "integrate", "#55a868")]
