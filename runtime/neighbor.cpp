@@ -344,9 +344,9 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
   // last. No store and reload in between: the rank sort that this replaced wrote each
   // item to its place on the stack and copied the run back, and that reload stalled
   // on store forwarding (a third of the rebuild's per-particle phase in
-  // paper-mono-soft). With the attraction a monosized bed's lists hold about 57
-  // entries: the rank count was 10% of the whole run there, so the registers take up
-  // to 64 (the rank count below is still used beyond).
+  // paper-mono-soft). With the attraction a monosized bed's lists hold about 29
+  // entries on average and more than 32 in its dense regions, which the rank count
+  // below took until the registers went up to 64 (it still takes longer lists).
   static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
   constexpr unsigned nreg = NREG;  // a power of two, for the merges
   auto live_of = [&](unsigned r) {
@@ -422,7 +422,7 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
 // returns how many ids are below `me` (the partners that own the pair).
 // - up to 64 with AVX-512: sorting networks and bitonic merges in registers (below);
 // - up to 12 otherwise: insertion sort, the common contacts-only lists;
-// - up to 96 (the attraction's lists of about 30 pairs, 60 entries): each item's rank is the number of
+// - up to 96 (the attraction's longer lists): each item's rank is the number of
 //   smaller ids, counted without branches over a contiguous copy of the ids (the compiler
 //   vectorizes the count), and the item goes straight to its place. Insertion sort's
 //   mispredicted exits made the sort twice the candidate scan with the attraction on.
