@@ -114,7 +114,7 @@ void BM_NeighborBuild(benchmark::State& st) {
   // the list it had: rebuilding one state over and over let the branch predictors learn
   // its every decision, and its data stay in the caches, which a run never sees. On
   // paper-mono-soft that measured 440-470 us against 580-630 us for eight states (and
-  // 490-510 us for eight copies of one state: a sixth of the difference is memory, the
+  // 490-510 us for eight copies of one state: about a third of the difference is memory, the
   // rest the predictors). Fewer states beyond 5000 particles, to bound the copies.
   const int nstates = static_cast<int>(std::clamp<std::size_t>(40000 / std::max<std::size_t>(p.sim->store().n, 1), 1, 8));
   std::vector<ParticleStore> ss;
