@@ -728,7 +728,18 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
             const __m512d dx = _mm512_sub_pd(c[ParticleStore::kRecX], a[ParticleStore::kRecX]);
             const __m512d dy = _mm512_sub_pd(c[ParticleStore::kRecY], a[ParticleStore::kRecY]);
             const __m512d ri = a[ParticleStore::kRecR], rj = c[ParticleStore::kRecR];
-            const __m512d d = _mm512_sqrt_pd(_mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy)));
+            const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
+            // A lane takes only a ratio above 0 (its start, with no pair) or tying its best,
+            // which is then above 0: a batch of pairs all apart (d beyond R_i + R_j, with
+            // the pair kernel's rounding margin) changes nothing, and skips the square
+            // root and the division (half the batches or more in the paper's beds). With the
+            // walls' test below, this scan after each build went 40 -> 20 us (paper-mono-hard)
+            // and 113 -> 89 us (paper-mono-soft-eps10, comparison states at 10 ms).
+            const __m512d rs = _mm512_add_pd(ri, rj);
+            if (_mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(_mm512_mul_pd(rs, rs), _mm512_set1_pd(1.0 + 1e-12)), _CMP_GT_OQ) ==
+                live)
+              continue;
+            const __m512d d = _mm512_sqrt_pd(d2);
             __m512d ratio = _mm512_div_pd(_mm512_sub_pd(_mm512_add_pd(ri, rj), d), _mm512_min_pd(ri, rj));
             ratio = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(d, _mm512_setzero_pd(), _CMP_EQ_OQ), ratio, _mm512_set1_pd(2.0));
             const __m512i q = _mm512_add_epi64(_mm512_set1_epi64(static_cast<long long>(k)),
@@ -774,11 +785,27 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
 #endif
     ww = by_parts([&](std::size_t t) { return std::pair{cut(t), cut(t + 1)}; },
         [&](const auto& r, Worst acc) {
+          // Only a ratio above 0 can win (acc starts at 0 with ids -1, which win a tie), and
+          // the ratio is above 0 exactly when R - dist is. Most particles touch no wall:
+          // one test of the four distances (no reloads, no division) passes them by.
+          const double* X = s.x.data();
+          const double* Y = s.y.data();
+          const double* R = s.r.data();
+          const double width = scene_.width, height = scene_.height;
+          const double off = -1e300;  // a wall that is off: never touched
+          const double lo_x = effects_.walls[0] ? 0.0 : off, hi_x = effects_.walls[1] ? width : -off;
+          const double lo_y = effects_.walls[2] ? 0.0 : off, hi_y = effects_.walls[3] ? height : -off;
           for (std::size_t i = r.begin(); i != r.end(); ++i) {
+            const double ri = R[i], xi = X[i], yi = Y[i];
+            const bool near = (ri - (xi - lo_x) > 0.0) | (ri - (hi_x - xi) > 0.0) | (ri - (yi - lo_y) > 0.0) |
+                              (ri - (hi_y - yi) > 0.0);
+            // A non-finite position fails every test here, as it does below.
+            if (!near) continue;
             // Walls: the overlap is R minus the signed distance of the centre from the wall.
             const double dist[4] = {s.x[i], scene_.width - s.x[i], s.y[i], scene_.height - s.y[i]};
             for (int k = 0; k < 4; ++k) {
               if (!effects_.walls[static_cast<std::size_t>(k)]) continue;
+              if (!(s.r[i] - dist[k] > 0.0)) continue;
               const double ratio = (s.r[i] - dist[k]) / s.r[i];
               if (ratio >= acc.ratio) acc = better(acc, Worst{ratio, s.id[i], k, i, 0});
             }

@@ -617,6 +617,46 @@ TEST(HardCases, DeepInitialWallOverlapSeparates) {
   EXPECT_GE(kinetic(sim), 0.98 * elastic);  // cos^2(theta / 2) at omega_0 dt = 0.08
 }
 
+TEST(HardCases, GuardJudgesEveryWallAndOnlyTheWallsThatAreOn) {
+  // One disk 50% of R into one wall, beside two disks in the middle, with the run's
+  // bound at 30% (the initial state's bound is R, so it is accepted): the first step
+  // stops, naming that wall. At 20% the step runs and the state passes the guard. With
+  // that wall off, the disk touches nothing and runs. The guard's scan tests the four
+  // distances at once before it divides (Simulation::deepest_overlaps): this fails if
+  // any wall's test is wrong.
+  const double W = 40 * kUm, H = 60 * kUm, r = 2 * kUm;
+  const char* names[4] = {"left", "right", "bottom", "top"};
+  for (int k = 0; k < 4; ++k) {
+    for (const double depth : {0.5, 0.2}) {
+      for (const bool on : {true, false}) {
+        SceneConfig sc = box_scene(W, H);
+        sc.max_overlap_fraction = 0.3;
+        sc.effects.gravity = false;
+        const double in = r * (1.0 - depth);  // the centre's distance from the wall
+        const double at[4][2] = {{in, 30 * kUm}, {W - in, 30 * kUm}, {20 * kUm, in}, {20 * kUm, H - in}};
+        bool* wall[4] = {&sc.walls.left, &sc.walls.right, &sc.walls.bottom, &sc.walls.top};
+        *wall[k] = on;
+        set_particles(sc, {ParticleInit{20 * kUm, 30 * kUm, r, 0, 0, 0, 0}, ParticleInit{12 * kUm, 22 * kUm, r, 0, 0, 0, 0},
+                           ParticleInit{at[k][0], at[k][1], r, 0, 0, 0, 0}});
+        const std::string what = std::string(names[k]) + " wall, depth " + std::to_string(depth) + (on ? ", on" : ", off");
+        Simulation sim(sc, sc.explicit_particles, one_thread());
+        if (on && depth > sc.max_overlap_fraction) {
+          try {
+            sim.step();
+            ADD_FAILURE() << what << ": a step past the guard's bound ran";
+          } catch (const SimulationError& e) {
+            EXPECT_NE(std::string(e.what()).find(std::string("particle 2 overlaps the ") + names[k] + " wall"), std::string::npos)
+                << what << ": " << e.what();
+          }
+        } else {
+          EXPECT_NO_THROW(sim.step()) << what;
+          EXPECT_TRUE(sim.passes_guard()) << what;
+        }
+      }
+    }
+  }
+}
+
 TEST(HardCases, InitialOverlapBeyondRadiusIsRefused) {
   // 120% of the smaller radius: refused at construction, naming both particles.
   SceneConfig sc = box_scene(60 * kUm, 60 * kUm);
