@@ -363,9 +363,94 @@ void BM_CoreToCore(benchmark::State& st) {
   st.counters["round_trip_ns"] = seconds * 1e9 / (static_cast<double>(st.iterations()) * kTrips);
 }
 
+// What the machine's two CPUs deliver together for work that shares nothing: the same
+// fixed work on CPU 0 alone, then on CPUs 0 and 1 at once (each its own copy), as
+// gain = 2 t_alone / t_together, for two kinds of work: chains of vector multiply-adds
+// (the arithmetic of the force laws) and 8-lane gathers from a 512 KiB table (the
+// kernels' loads, from L2). 2.0 is a machine whose second CPU is a whole free core; a
+// host that shares the core, runs other guests on it, or lowers the clock when both
+// are busy gives less. An engine's own two-thread gain is bounded by it
+// (bench/compare_lammps.py records it beside each repeat).
+namespace ceiling {
+double fma_work(long n) {
+  using simd::Vd;
+  Vd a[8];
+  for (int k = 0; k < 8; ++k) a[k] = Vd(1.0 + 1e-3 * k);
+  const Vd m(0.9999999), c(1e-7);
+  for (long i = 0; i < n; ++i)
+    for (int k = 0; k < 8; ++k) a[k] = a[k] * m + c;
+  double s = 0.0;
+  for (int k = 0; k < 8; ++k) s += xsimd::hadd(a[k]);
+  return s;
+}
+double gather_work(long n, const std::vector<double>& table, const std::vector<std::int32_t>& idx) {
+  using simd::Vd;
+  Vd s(0.0);
+  for (long i = 0; i < n; ++i)
+    for (std::size_t k = 0; k + simd::W <= idx.size(); k += simd::W) s = s + simd::gather(table.data(), idx.data() + k);
+  return xsimd::hadd(s);
+}
+}  // namespace ceiling
+
+void BM_TwoCpuCeiling(benchmark::State& st) {
+  if (std::thread::hardware_concurrency() < 2) {
+    st.SkipWithError("needs two CPUs");
+    return;
+  }
+  auto pin = [](int cpu) {
+#ifdef __linux__
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    CPU_SET(cpu, &set);
+    pthread_setaffinity_np(pthread_self(), sizeof set, &set);
+#else
+    (void)cpu;
+#endif
+  };
+  std::vector<double> table(65536, 1.0);  // 512 KiB
+  std::vector<std::int32_t> idx(16384);
+  std::uint32_t x = 1;
+  for (auto& v : idx) {
+    x = x * 1664525u + 1013904223u;
+    v = static_cast<std::int32_t>(x >> 16);
+  }
+  const long fma_n = 4000000, gather_n = 100;  // about 20 ms each, alone
+  auto work = [&](int kind) { return kind == 0 ? ceiling::fma_work(fma_n) : ceiling::gather_work(gather_n, table, idx); };
+  double alone[2] = {0, 0}, together[2] = {0, 0}, sink = 0;
+  for (auto _ : st) {
+    for (int kind = 0; kind < 2; ++kind) {
+      pin(0);
+      auto t0 = std::chrono::steady_clock::now();
+      sink += work(kind);
+      alone[kind] += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      std::atomic<int> ready{0};
+      double other = 0;
+      std::thread partner([&] {
+        pin(1);
+        ready.fetch_add(1);
+        while (ready.load() < 2) {
+        }
+        other = work(kind);
+      });
+      ready.fetch_add(1);
+      while (ready.load() < 2) {
+      }
+      t0 = std::chrono::steady_clock::now();
+      sink += work(kind);
+      partner.join();  // both done: the slower of the two decides
+      together[kind] += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      sink += other;
+    }
+  }
+  benchmark::DoNotOptimize(sink);
+  st.counters["gain_fma"] = 2.0 * alone[0] / together[0];
+  st.counters["gain_gather"] = 2.0 * alone[1] / together[1];
+}
+
 }  // namespace
 
 BENCHMARK(BM_CoreToCore)->Unit(benchmark::kMicrosecond)->UseRealTime()->Iterations(20);
+BENCHMARK(BM_TwoCpuCeiling)->Unit(benchmark::kMillisecond)->UseRealTime()->Iterations(5);
 BENCHMARK(BM_Gather)->Arg(4096)->Arg(65536)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_StreamFinish)->Arg(5000)->Arg(20000)->Arg(50000)->Arg(500000)->Arg(1000000)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_Effects)->Apply(variant_args)->Unit(benchmark::kMicrosecond)->UseRealTime();

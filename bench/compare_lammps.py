@@ -118,6 +118,21 @@ def core_to_core_ns(bench):
         return None
 
 
+def two_cpu_ceiling(bench):
+    """The machine's own two-CPU gain for work that shares nothing (BM_TwoCpuCeiling):
+    (multiply-add chains, gathers from L2), or None. 2.0 is a second CPU that is a whole
+    free core; an engine's two-thread gain cannot beat it."""
+    if not os.path.exists(bench) or (os.cpu_count() or 1) < 2:
+        return None
+    try:
+        out = subprocess.run([bench, "--benchmark_filter=BM_TwoCpuCeiling", "--benchmark_format=json"],
+                             capture_output=True, text=True, check=True, timeout=60).stdout
+        b = json.loads(out)["benchmarks"][0]
+        return [float(b["gain_fma"]), float(b["gain_gather"])]
+    except (subprocess.SubprocessError, OSError, ValueError, KeyError, IndexError):
+        return None
+
+
 def render(header, scenes, threads, times, n_of, steps, phases=None):
     """The markdown table and its rows from the loop times of every repeat.
 
@@ -377,6 +392,7 @@ def main():
     total = a.repeats * len(scenes) * len(threads)
     done = 0
     c2c = [core_to_core_ns(a.bench)]  # before the first repeat, then after each
+    ceil = [two_cpu_ceiling(a.bench)] if 2 in threads else []
     for r in range(a.repeats):
         for s in scenes:
             for t in threads:
@@ -391,6 +407,8 @@ def main():
                 print(f"compare: [{done}/{total}] repeat {r + 1} {s} x{t}: LAMMPS {lt:.2f} s, dempack {dt:.2f} s "
                       f"({time.time() - t0:.0f} s elapsed)", file=sys.stderr)
         c2c.append(core_to_core_ns(a.bench))
+        if 2 in threads:
+            ceil.append(two_cpu_ceiling(a.bench))
 
     machine = subprocess.run(["uname", "-srm"], capture_output=True, text=True).stdout.strip()
     cpu = ""
@@ -404,13 +422,18 @@ def main():
     if known:
         header += (f" Core-to-core round trip (BM_CoreToCore) before the first repeat and after each: "
                    f"{', '.join(str(v) for v in known)} ns.")
+    got = [c for c in ceil if c is not None]
+    if got:
+        header += (" The two CPUs' own gain on work that shares nothing (BM_TwoCpuCeiling: multiply-adds, "
+                   "gathers), at the same times: "
+                   f"{', '.join(f'{c[0]:.2f}/{c[1]:.2f}' for c in got)}.")
     n_of = {(s, t): info[(s, t)]["n"] for s in scenes for t in threads}
     md, rows = render(header, scenes, threads, times, n_of, a.steps, phases)
     for r in rows:
         r.update(info[(r["scene"], r["threads_or_ranks"])])
     print(md)
     open(os.path.join(a.out, "compare.md"), "w").write(md)
-    json.dump({"header": header, "steps": a.steps, "rows": rows, "core_to_core_round_trip_ns": c2c,
+    json.dump({"header": header, "steps": a.steps, "rows": rows, "core_to_core_round_trip_ns": c2c, "two_cpu_ceiling": ceil,
                "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()},
                "phases": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in phases.items()}},
               open(os.path.join(a.out, "compare.json"), "w"), indent=2)
