@@ -195,7 +195,7 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
   step_params_.gamma_b = scene_.gamma_b;
   step_params_.dt_drift = scene_.dt;
   step_params_.pairs = &list_;
-  step_params_.wall_overlap_flag = &deep_overlap_;
+  step_params_.wall_overlap_flag = &wall_deep_;
 
   for (std::size_t i = 0; i < n; ++i)
     if (!std::isfinite(init[i].x) || !std::isfinite(init[i].y) || !std::isfinite(init[i].vx) ||
@@ -581,10 +581,16 @@ void Simulation::step() {
       for (const auto& pm : part_motion_) motion = kernels::Motion::combine(motion, pm.m);
     }
   }
+  end_step(motion);
+}
+
+void Simulation::end_step(const kernels::Motion& motion) {
+  const std::size_t n = store_.n;
   ++steps_;
   if (motion.bad) fail_non_finite();
-  if (deep_overlap_.load()) check_overlaps();
+  if (deep_overlap_.load() || wall_deep_.load()) check_overlaps();
   if (deep_overlap_.load(std::memory_order_relaxed)) deep_overlap_.store(false);
+  if (wall_deep_.load(std::memory_order_relaxed)) wall_deep_.store(false);
   // Rebuild rule: the list holds every pair within rc + skin at the build, so it stays
   // valid while no pair can have approached by more than the skin. Two bounds on that
   // approach |d_i - d_j| (d = displacement since the build), either one suffices:
@@ -604,8 +610,135 @@ void Simulation::step() {
 
 void Simulation::run_steps(std::int64_t count) {
   arena_->execute([&] {
-    for (std::int64_t k = 0; k < count; ++k) step();
+    for (std::int64_t k = 0; k < count;) {
+      // Between rebuilds, several threads run their steps in one parallel region: a fork
+      // and a join per step cost about 1-3 us each when the two vCPUs sit on two core
+      // complexes, against a step of 40-60 us at 5000 disks.
+      if (part_.size() > 2 && !need_rebuild_ && parts_built_ == list_.builds && steps_ > 0 && count - k > 1) {
+        k += run_region(count - k);
+      } else {
+        step();
+        ++k;
+      }
+    }
   });
+}
+
+std::int64_t Simulation::run_region(std::int64_t max_steps) {
+  const std::size_t T = part_.size() - 1;
+  const auto nT = static_cast<std::int64_t>(T);
+  auto batch_of = [&](std::size_t t) {
+    return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
+  };
+  if (step_params_.dt_kick != scene_.dt) step_params_.dt_kick = scene_.dt;  // steps_ > 0
+  // The same items as step()'s region, each claimed for one step at a time: item u's
+  // slot holds the last step (1, 2, ... within the region) it was claimed for, so a
+  // thread that joins late, or never, finds the items of the steps it missed taken and
+  // holds no one up. The first thread in leads: it starts each step, waits for all its
+  // items, and runs the end of the step alone (end_step). The others wait for the next
+  // step (cur), or for the end of the region (cur = -1).
+  struct alignas(64) Slot {
+    std::atomic<std::int64_t> v{0};
+  };
+  std::vector<Slot> claim(2 * T);
+  Slot pairs_done, fin_done, cur, leader, pairs_end_ns;
+  Clock::time_point start;  // of the step in progress, written by the leader before it publishes the step
+  enum class Stop { None, DeepPairs, Checks } stop = Stop::None;
+  kernels::Motion last;
+  std::int64_t done = 0;
+  auto pair_item = [&](std::size_t u, std::int64_t s) {
+    std::int64_t e = s - 1;
+    if (!claim[u].v.compare_exchange_strong(e, s, std::memory_order_acq_rel)) return;
+    const auto c0 = Clock::now();
+    const std::size_t b0 = batch_of(u), b1 = batch_of(u + 1);
+    if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
+    const auto c1 = Clock::now();
+    load_[u].pair_s += std::chrono::duration<double>(c1 - c0).count();
+    load_[u].pairs += static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+    if (pairs_done.v.fetch_add(1, std::memory_order_acq_rel) + 1 == s * nT)
+      pairs_end_ns.v.store(std::chrono::duration_cast<std::chrono::nanoseconds>(c1 - start).count(), std::memory_order_relaxed);
+  };
+  auto finish_item = [&](std::size_t u, std::int64_t s) {
+    std::int64_t e = s - 1;
+    if (!claim[T + u].v.compare_exchange_strong(e, s, std::memory_order_acq_rel)) return;
+    const auto c0 = Clock::now();
+    part_motion_[u].m = finish_fn_(store_, step_params_, part_[u], part_[u + 1]);
+    load_[u].fin_s += since(c0);
+    load_[u].particles += static_cast<double>(part_[u + 1] - part_[u]);
+    fin_done.v.fetch_add(1, std::memory_order_acq_rel);
+  };
+  // One step's items from thread t; false if a pair beyond the guard's bound stops the
+  // step before any particle moves (as in step()).
+  auto run_step = [&](std::size_t t, std::int64_t s) {
+    pair_item(t, s);
+    for (std::size_t u = 0; u < T; ++u) pair_item(u, s);
+    while (pairs_done.v.load(std::memory_order_acquire) < s * nT) spin_pause();
+    if (deep_overlap_.load(std::memory_order_relaxed)) return false;
+    finish_item(t, s);
+    for (std::size_t u = 0; u < T; ++u) finish_item(u, s);
+    return true;
+  };
+  auto body = [&](std::size_t t) {
+    std::int64_t z = 0;
+    if (leader.v.compare_exchange_strong(z, 1, std::memory_order_acq_rel)) {
+      for (std::int64_t s = 1;; ++s) {
+        for (auto& pm : part_motion_) pm = PartMotion{};
+        start = Clock::now();
+        cur.v.store(s, std::memory_order_release);
+        const bool moved = run_step(t, s);
+        if (!moved) {
+          stop = Stop::DeepPairs;
+          break;
+        }
+        while (fin_done.v.load(std::memory_order_acquire) < s * nT) spin_pause();
+        const double pair_s = 1e-9 * static_cast<double>(pairs_end_ns.v.load(std::memory_order_relaxed));
+        times_.pair += pair_s;
+        times_.integrate += since(start) - pair_s;
+        kernels::Motion motion;
+        for (const auto& pm : part_motion_) motion = kernels::Motion::combine(motion, pm.m);
+        if (motion.bad || deep_overlap_.load() || wall_deep_.load()) {  // end_step may throw: after the region
+          last = motion;
+          stop = Stop::Checks;
+          break;
+        }
+        end_step(motion);  // throws only for the two cases above
+        ++done;
+        if (done == max_steps || need_rebuild_) break;
+      }
+      cur.v.store(-1, std::memory_order_release);
+    } else {
+      for (std::int64_t seen = 0;;) {
+        std::int64_t c;
+        while ((c = cur.v.load(std::memory_order_acquire)) == seen) spin_pause();
+        if (c < 0) break;
+        seen = c;
+        run_step(t, c);
+      }
+    }
+  };
+  part_motion_.assign(T, PartMotion{});
+  for_each_thread(T, body);
+  if (stop == Stop::Checks) {
+    end_step(last);  // names and throws, or carries on as step() would
+    ++done;
+  } else if (stop == Stop::DeepPairs) {
+    // As step(): the deep pair is judged before anything moves; within the bound the
+    // step finishes in a region of its own.
+    const double pair_s = 1e-9 * static_cast<double>(pairs_end_ns.v.load());
+    times_.pair += pair_s;
+    check_overlaps();
+    const auto c0 = Clock::now();
+    part_motion_.assign(T, PartMotion{});
+    for_each_thread(T, [&](std::size_t t) {
+      part_motion_[t].m = finish_fn_(store_, step_params_, part_[t], part_[t + 1]);
+    });
+    times_.integrate += since(c0);
+    kernels::Motion motion;
+    for (const auto& pm : part_motion_) motion = kernels::Motion::combine(motion, pm.m);
+    end_step(motion);
+    ++done;
+  }
+  return done;
 }
 
 void Simulation::fail_non_finite() {

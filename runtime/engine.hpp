@@ -223,6 +223,12 @@ class Simulation {
   void setup(const std::vector<ParticleInit>& init);
   void rebuild();
   void update_parts();
+  // Several threads, a list that stays valid: up to max_steps steps in one parallel
+  // region (run_steps). Returns the steps it completed.
+  std::int64_t run_region(std::int64_t max_steps);
+  // The end of a step once the particles have moved: the step count, the checks that
+  // stop a run, the rebuild rule.
+  void end_step(const kernels::Motion& motion);
   [[noreturn]] void fail_non_finite();
   void check_overlaps();
   // Deepest pair and deepest wall contact, as parallel reductions whose result does not
@@ -271,6 +277,11 @@ class Simulation {
   double r_min_ = 0.0;
   // Set by the kernels on any thread, read by all in a step's region: a line of its own.
   alignas(64) std::atomic<bool> deep_overlap_{false};
+  // A wall contact beyond the bound, flagged by the finish pass: apart from the pairs'
+  // flag, which says that the step must stop before anything moves, so that a thread
+  // that reads the pairs' flag after the other thread's finish pass cannot take the one
+  // for the other.
+  alignas(64) std::atomic<bool> wall_deep_{false};
   // The fused sweep's guard: set when a batch had a pair beyond the bound, with the
   // deepest such pair at the step's start.
   alignas(64) bool sweep_deep_ = false;

@@ -657,6 +657,49 @@ TEST(HardCases, GuardJudgesEveryWallAndOnlyTheWallsThatAreOn) {
   }
 }
 
+TEST(HardCases, StopsInsideAMultiStepRunAreThoseOfOneThread) {
+  // Between rebuilds, several threads run their steps in one parallel region
+  // (Simulation::run_steps): whatever stops a run inside it must stop it at the same
+  // step, with the same message, as one thread. Three stops among 400 disks at rest:
+  // a pair driven together (the pair kernel flags it before anything moves), a disk
+  // driven into the right wall (the finish pass flags it), and a time step far too
+  // large for the stiffness (whatever the guard or the non-finite check says first).
+  const double W = 200 * kUm, H = 200 * kUm, r = 2 * kUm;
+  for (int kind = 0; kind < 3; ++kind) {
+    SceneConfig sc = box_scene(W, H);
+    sc.max_overlap_fraction = 0.3;
+    if (kind == 2) sc.dt *= 40.0;
+    std::vector<ParticleInit> ps;
+    for (int a = 0; a < 20; ++a)
+      for (int b = 0; b < 20; ++b) ps.push_back(ParticleInit{(6 + 9 * a) * kUm, (6 + 9 * b) * kUm, r, 0, 0, 0, 0});
+    if (kind == 0) {  // two neighbours in a row close in on each other
+      ps[210].vx = 0.4;
+      ps[230].vx = -0.4;
+    } else if (kind == 1) {  // the last column moves out towards the right wall
+      for (int b = 0; b < 20; ++b) ps[static_cast<std::size_t>(380 + b)].vx = 0.3;
+    } else {
+      for (std::size_t k = 0; k < ps.size(); ++k) ps[k].vx = (k % 2 ? 0.05 : -0.05);
+    }
+    set_particles(sc, ps);
+    std::string msg[2];
+    std::int64_t at[2] = {-1, -1};
+    for (int t = 0; t < 2; ++t) {
+      Simulation sim(sc, sc.explicit_particles, EngineOptions{t + 1, true});
+      try {
+        sim.run_steps(20000);
+      } catch (const SimulationError& e) {
+        msg[t] = e.what();
+      }
+      at[t] = sim.steps();
+    }
+    EXPECT_FALSE(msg[0].empty()) << "kind " << kind << ": the run did not stop";
+    EXPECT_EQ(msg[1], msg[0]) << "kind " << kind;
+    EXPECT_EQ(at[1], at[0]) << "kind " << kind;
+    if (kind == 0) EXPECT_NE(msg[0].find("overlap"), std::string::npos) << msg[0];
+    if (kind == 1) EXPECT_NE(msg[0].find("right wall"), std::string::npos) << msg[0];
+  }
+}
+
 TEST(HardCases, InitialOverlapBeyondRadiusIsRefused) {
   // 120% of the smaller radius: refused at construction, naming both particles.
   SceneConfig sc = box_scene(60 * kUm, 60 * kUm);
