@@ -1104,7 +1104,7 @@ std::size_t Simulation::memory_bytes() const {
   const NeighborScratch& c = scratch_;
   t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
        b(c.pos);
-  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask);
+  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.ids) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask);
   return t;
 }
 

@@ -433,23 +433,26 @@ inline std::int32_t count_below(const std::pair<std::int32_t, std::int32_t>* b, 
   return c;
 }
 
-// The index of `me` in a partner's list sorted by id, which holds it: the number of
-// the list's ids below `me`. With AVX-512 eight items per compare (the common contacts'
-// lists fit one).
-inline std::int32_t partner_rank(const std::pair<std::int32_t, std::int32_t>* b, std::int32_t n, std::int32_t me) {
+// The index of `me` in a partner's list sorted by id, which holds it: the number of the
+// list's ids below `me`, counted over the ids alone (NeighborScratch::Block::ids), sixteen
+// per compare with AVX-512 (the attraction's lists of about 29 take two; over the (id,
+// slot) items it read twice the lines, and the two-thread build with the attraction took
+// 9% longer).
+inline std::int32_t rank_among(const std::int32_t* ids, std::int32_t n, std::int32_t me) {
 #if defined(__AVX512F__)
-  const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
-  const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
+  const __m512i vme = _mm512_set1_epi32(me);
   std::int32_t c = 0;
-  for (std::int32_t k = 0; k < n; k += 8) {
+  for (std::int32_t k = 0; k < n; k += 16) {
     const std::int32_t left = n - k;
-    const auto live = static_cast<__mmask8>(left >= 8 ? 0xFFu : (1u << left) - 1u);
-    const __m512i items = _mm512_maskz_loadu_epi64(live, b + k);
-    c += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
+    const auto live = static_cast<__mmask16>(left >= 16 ? 0xFFFFu : (1u << left) - 1u);
+    const __m512i v = _mm512_maskz_loadu_epi32(live, ids + k);
+    c += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi32_mask(live, v, vme)));
   }
   return c;
 #else
-  return count_below(b, n, me);
+  std::int32_t c = 0;
+  for (std::int32_t k = 0; k < n; ++k) c += ids[k] < me;
+  return c;
 #endif
 }
 
@@ -615,6 +618,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       share[t] = std::max(share[t - 1], std::min(nblocks, (cuts[t] + kBlock / 2) / kBlock));
   }
   auto per_thread = [&](auto&& body) { for_each_thread(T, body); };
+  // Several threads fill the partner-owned entries by rank (below), one thread by a visit.
+  const bool rank_inc = T > 1;
   // One search grid per thread, each built by the thread that reads it: the grid is
   // read at scattered places, and each line of a grid that the other core wrote is a
   // remote fetch.
@@ -642,6 +647,11 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
       const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]));
+      if (rank_inc) {  // the ids alone: the partners' rank searches read half the lines
+        if (out.ids.size() < used) out.ids.resize(out.items.size());
+        std::int32_t* ids = out.ids.data() + first;
+        for (std::int32_t e = 0; e < c; ++e) ids[e] = it[e].first;
+      }
       // The pairs this particle owns: partners in later slots.
       std::int32_t own = c - below;  // by id: the items from `below` on (no mask needed)
       if (by_slot) {
@@ -739,12 +749,11 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   //   running position per owner suffices, no search.
   // - several: each owner also writes its partner's entry, whose index in the
   //   partner's list (sorted by id) is the number of the partner's partners with a
-  //   smaller id than the owner (partner_rank). On one thread that costs more than the
+  //   smaller id than the owner (rank_among). On one thread that costs more than the
   //   visit with the attraction's ~30-entry lists (BM_NeighborBuild +30%), but it is
   //   parallel, and the partner is a near neighbour, so its entry lies in the owner's
   //   thread's range except near the range's edges. The serial visit read and wrote
   //   every particle's lists from one core.
-  const bool rank_inc = T > 1;
   auto& pos = scratch.pos;
   auto visit = [&] {
         for (std::size_t k = 0; k < n; ++k) {
@@ -813,8 +822,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
               if (rank_inc) {  // the partner's entry: the other side of the pair
                 const auto ps = static_cast<std::size_t>(slot);
                 const BlockOut& pb = blocks[ps / kBlock];
-                const auto* pit = pb.items.data() + pb.offs[ps % kBlock];
-                const auto e2 = static_cast<std::size_t>(partner_rank(pit, list.count[ps], me));
+                const std::int32_t* pids = pb.ids.data() + pb.offs[ps % kBlock];
+                const auto e2 = static_cast<std::size_t>(rank_among(pids, list.count[ps], me));
                 list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = static_cast<std::int32_t>(2 * q + (second ? 0 : 1));
               }
               double d = 0.0;

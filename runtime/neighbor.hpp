@@ -122,6 +122,7 @@ struct NeighborScratch {
   avec<double> old_delta;
   struct Block {
     std::vector<std::pair<std::int32_t, std::int32_t>> items;  // (partner id, slot), sorted per particle; a grow-only buffer (its size is not the count: see offs and NeighborList::count)
+    std::vector<std::int32_t> ids;   // several threads: the items' ids alone, at the items' offsets (what partner_rank searches)
     std::vector<std::int32_t> offs;  // per particle: its first item
     std::vector<std::int32_t> below;  // per particle: how many partners have a smaller id (its first items)
     std::vector<std::int32_t> nown;   // per particle: how many pairs it owns (partners in later slots)
