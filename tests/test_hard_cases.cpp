@@ -695,8 +695,12 @@ TEST(HardCases, StopsInsideAMultiStepRunAreThoseOfOneThread) {
     EXPECT_FALSE(msg[0].empty()) << "kind " << kind << ": the run did not stop";
     EXPECT_EQ(msg[1], msg[0]) << "kind " << kind;
     EXPECT_EQ(at[1], at[0]) << "kind " << kind;
-    if (kind == 0) EXPECT_NE(msg[0].find("overlap"), std::string::npos) << msg[0];
-    if (kind == 1) EXPECT_NE(msg[0].find("right wall"), std::string::npos) << msg[0];
+    if (kind == 0) {
+      EXPECT_NE(msg[0].find("overlap"), std::string::npos) << msg[0];
+    }
+    if (kind == 1) {
+      EXPECT_NE(msg[0].find("right wall"), std::string::npos) << msg[0];
+    }
   }
 }
 
