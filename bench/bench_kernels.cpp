@@ -304,6 +304,18 @@ void BM_StreamFinish(benchmark::State& st) {
 // core complex at some times (about 85 ns) and on different ones at others (about
 // 400 ns), and dempack's two-thread gain follows (docs/performance.md, "Two threads"),
 // so bench/compare_lammps.py records this figure next to its table.
+// Pins the calling thread to one CPU (Linux; elsewhere a no-op).
+void pin_to_cpu(int cpu) {
+#ifdef __linux__
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  CPU_SET(cpu, &set);
+  pthread_setaffinity_np(pthread_self(), sizeof set, &set);
+#else
+  (void)cpu;
+#endif
+}
+
 void BM_CoreToCore(benchmark::State& st) {
   if (std::thread::hardware_concurrency() < 2) {
     st.SkipWithError("needs two CPUs");
@@ -312,16 +324,7 @@ void BM_CoreToCore(benchmark::State& st) {
   constexpr int kTrips = 20000;
   alignas(64) std::atomic<int> token{0};
   std::atomic<bool> stop{false};
-  auto pin = [](int cpu) {
-#ifdef __linux__
-    cpu_set_t set;
-    CPU_ZERO(&set);
-    CPU_SET(cpu, &set);
-    pthread_setaffinity_np(pthread_self(), sizeof set, &set);
-#else
-    (void)cpu;
-#endif
-  };
+  auto pin = pin_to_cpu;
   // The partner answers every odd value with the next even one.
   std::thread partner([&] {
     pin(1);
@@ -397,16 +400,7 @@ void BM_TwoCpuCeiling(benchmark::State& st) {
     st.SkipWithError("needs two CPUs");
     return;
   }
-  auto pin = [](int cpu) {
-#ifdef __linux__
-    cpu_set_t set;
-    CPU_ZERO(&set);
-    CPU_SET(cpu, &set);
-    pthread_setaffinity_np(pthread_self(), sizeof set, &set);
-#else
-    (void)cpu;
-#endif
-  };
+  auto pin = pin_to_cpu;
   std::vector<double> table(65536, 1.0);  // 512 KiB
   std::vector<std::int32_t> idx(16384);
   std::uint32_t x = 1;

@@ -484,10 +484,6 @@ void Simulation::step() {
   auto t0 = Clock::now();
   if (parts_built_ != list_.builds) update_parts();
   const std::size_t T = part_.size() - 1;
-  // Part t's pairs: the batches from the one holding part t's first owned pair.
-  auto batch_of = [&](std::size_t t) {
-    return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
-  };
   // Written only when it changes: the other threads read step_params_ in every region.
   if (const double kick = steps_ == 0 ? 0.5 * scene_.dt : scene_.dt; step_params_.dt_kick != kick) step_params_.dt_kick = kick;
   kernels::Motion motion;
@@ -540,21 +536,13 @@ void Simulation::step() {
       const auto start = t0;
       auto pair_item = [&](std::size_t u) {
         if (claimed[u].exchange(true, std::memory_order_acq_rel)) return;
-        const auto c0 = Clock::now();
-        const std::size_t b0 = batch_of(u), b1 = batch_of(u + 1);
-        if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
-        const auto c1 = Clock::now();
-        load_[u].pair_s += std::chrono::duration<double>(c1 - c0).count();
-        load_[u].pairs += static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+        const auto c1 = pair_part(u);
         if (pairs_done.fetch_add(1, std::memory_order_acq_rel) + 1 == T)
           pairs_end_ns.store(std::chrono::duration_cast<std::chrono::nanoseconds>(c1 - start).count(), std::memory_order_relaxed);
       };
       auto finish_item = [&](std::size_t u) {
         if (claimed[T + u].exchange(true, std::memory_order_acq_rel)) return;
-        const auto c0 = Clock::now();
-        part_motion_[u].m = finish_fn_(store_, step_params_, part_[u], part_[u + 1]);
-        load_[u].fin_s += since(c0);
-        load_[u].particles += static_cast<double>(part_[u + 1] - part_[u]);
+        finish_part(u);
       };
       auto body = [&](std::size_t t) {
         pair_item(t);
@@ -608,6 +596,28 @@ void Simulation::end_step(const kernels::Motion& motion) {
   if (classic > skin2 && spread > skin2) need_rebuild_ = true;
 }
 
+Clock::time_point Simulation::pair_part(std::size_t u) {
+  const std::size_t T = part_.size() - 1;
+  // Part t's pairs: the batches from the one holding part t's first owned pair.
+  auto batch_of = [&](std::size_t t) {
+    return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
+  };
+  const auto c0 = Clock::now();
+  const std::size_t b0 = batch_of(u), b1 = batch_of(u + 1);
+  if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
+  const auto c1 = Clock::now();
+  load_[u].pair_s += std::chrono::duration<double>(c1 - c0).count();
+  load_[u].pairs += static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+  return c1;
+}
+
+void Simulation::finish_part(std::size_t u) {
+  const auto c0 = Clock::now();
+  part_motion_[u].m = finish_fn_(store_, step_params_, part_[u], part_[u + 1]);
+  load_[u].fin_s += since(c0);
+  load_[u].particles += static_cast<double>(part_[u + 1] - part_[u]);
+}
+
 void Simulation::run_steps(std::int64_t count) {
   arena_->execute([&] {
     for (std::int64_t k = 0; k < count;) {
@@ -627,9 +637,6 @@ void Simulation::run_steps(std::int64_t count) {
 std::int64_t Simulation::run_region(std::int64_t max_steps) {
   const std::size_t T = part_.size() - 1;
   const auto nT = static_cast<std::int64_t>(T);
-  auto batch_of = [&](std::size_t t) {
-    return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
-  };
   if (step_params_.dt_kick != scene_.dt) step_params_.dt_kick = scene_.dt;  // steps_ > 0
   // The same items as step()'s region, each claimed for one step at a time: item u's
   // slot holds the last step (1, 2, ... within the region) it was claimed for, so a
@@ -649,22 +656,14 @@ std::int64_t Simulation::run_region(std::int64_t max_steps) {
   auto pair_item = [&](std::size_t u, std::int64_t s) {
     std::int64_t e = s - 1;
     if (!claim[u].v.compare_exchange_strong(e, s, std::memory_order_acq_rel)) return;
-    const auto c0 = Clock::now();
-    const std::size_t b0 = batch_of(u), b1 = batch_of(u + 1);
-    if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
-    const auto c1 = Clock::now();
-    load_[u].pair_s += std::chrono::duration<double>(c1 - c0).count();
-    load_[u].pairs += static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+    const auto c1 = pair_part(u);
     if (pairs_done.v.fetch_add(1, std::memory_order_acq_rel) + 1 == s * nT)
       pairs_end_ns.v.store(std::chrono::duration_cast<std::chrono::nanoseconds>(c1 - start).count(), std::memory_order_relaxed);
   };
   auto finish_item = [&](std::size_t u, std::int64_t s) {
     std::int64_t e = s - 1;
     if (!claim[T + u].v.compare_exchange_strong(e, s, std::memory_order_acq_rel)) return;
-    const auto c0 = Clock::now();
-    part_motion_[u].m = finish_fn_(store_, step_params_, part_[u], part_[u + 1]);
-    load_[u].fin_s += since(c0);
-    load_[u].particles += static_cast<double>(part_[u + 1] - part_[u]);
+    finish_part(u);
     fin_done.v.fetch_add(1, std::memory_order_acq_rel);
   };
   // One step's items from thread t; false if a pair beyond the guard's bound stops the

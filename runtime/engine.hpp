@@ -226,6 +226,10 @@ class Simulation {
   // Several threads, a list that stays valid: up to max_steps steps in one parallel
   // region (run_steps). Returns the steps it completed.
   std::int64_t run_region(std::int64_t max_steps);
+  // Part u's pairs (the batches from its first owned pair) and its finish pass, with
+  // their costs counted for the balance (update_parts); the pairs return when they ended.
+  std::chrono::steady_clock::time_point pair_part(std::size_t u);
+  void finish_part(std::size_t u);
   // The end of a step once the particles have moved: the step count, the checks that
   // stop a run, the rebuild rule.
   void end_step(const kernels::Motion& motion);
