@@ -622,8 +622,9 @@ void Simulation::run_steps(std::int64_t count) {
   arena_->execute([&] {
     for (std::int64_t k = 0; k < count;) {
       // Between rebuilds, several threads run their steps in one parallel region: a fork
-      // and a join per step cost about 1-3 us each when the two vCPUs sit on two core
-      // complexes, against a step of 40-60 us at 5000 disks.
+      // and a join per step cost 4-9 us together when the two vCPUs sit on two core
+      // complexes, against a step of 45-60 us at 5000 disks (docs/performance.md,
+      // "Session 12").
       if (part_.size() > 2 && !need_rebuild_ && parts_built_ == list_.builds && steps_ > 0 && count - k > 1) {
         k += run_region(count - k);
       } else {
