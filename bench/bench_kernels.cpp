@@ -79,6 +79,22 @@ void BM_Step(benchmark::State& st) {
       static_cast<double>(st.iterations()) * static_cast<double>(p.sim->store().n), benchmark::Counter::kIsRate);
 }
 
+// Sixteen steps per iteration through Simulation::run_steps, as a run takes them: on
+// several threads the steps between rebuilds share one parallel region, where BM_Step's
+// single steps each fork and join. The time is per step.
+void BM_Steps16(benchmark::State& st) {
+  Prepared& p = prepared(static_cast<int>(st.range(0)));
+  st.SetLabel(kScenes[st.range(0)]);
+  constexpr int kSteps = 16;
+  for (auto _ : st) {
+    const auto t0 = std::chrono::steady_clock::now();
+    p.sim->run_steps(kSteps);
+    st.SetIterationTime(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / kSteps);
+  }
+  st.counters["particle_steps_per_s"] = benchmark::Counter(
+      static_cast<double>(st.iterations()) * static_cast<double>(p.sim->store().n), benchmark::Counter::kIsRate);  // iterations are steps: each one's time is a step's
+}
+
 void BM_PairKernel(benchmark::State& st) {
   Prepared& p = prepared(static_cast<int>(st.range(0)));
   st.SetLabel(kScenes[st.range(0)]);
@@ -449,6 +465,7 @@ BENCHMARK(BM_Gather)->Arg(4096)->Arg(65536)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_StreamFinish)->Arg(5000)->Arg(20000)->Arg(50000)->Arg(500000)->Arg(1000000)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_Effects)->Apply(variant_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_Step)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_Steps16)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseManualTime();
 BENCHMARK(BM_PairKernel)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_NeighborBuild)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_MortonSort)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
