@@ -228,8 +228,17 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   }
   const double margin = inner_margin(sc, sim.store().n ? *std::max_element(sim.store().r.begin(), sim.store().r.begin() + static_cast<std::ptrdiff_t>(n)) : 0.0);
 
+  // Seconds spent writing output: trajectory frames, observables samples (with their
+  // analysis) and checkpoints; summary.json reports them as the output phase.
+  double output_s = 0.0;
+  struct OutputTimer {
+    double& acc;
+    Clock::time_point t0 = Clock::now();
+    ~OutputTimer() { acc += std::chrono::duration<double>(Clock::now() - t0).count(); }
+  };
   auto write_frame = [&] {
     if (!traj) return;
+    const OutputTimer timer{output_s};
     const auto o = sim.id_ordered();
     FrameView f;
     f.step = sim.steps();
@@ -261,6 +270,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   };
   auto sample_observables = [&] {
     if (!traj) return;
+    const OutputTimer timer{output_s};
     const Sample s = measure();
     const auto st = sim.steps();
     const double t = sim.time();
@@ -336,6 +346,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     return c;
   };
   auto save_checkpoint = [&] {
+    const OutputTimer timer{output_s};
     write_checkpoint(dir, make_checkpoint(sim.save_state(), peak, t_peak, traj ? traj->frames_written() : 0, traj ? samples : 0));
     last_checkpoint = sim.steps();
   };
@@ -563,8 +574,11 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   j["neighbor"] = {{"skin_m", sim.skin()}, {"list_builds", sim.list_builds()}, {"entries", sim.neighbors().entries()},
                    {"pair_owner", sim.pairs_owned_by_slot() ? "slot" : "id"}};
   j["engine_memory_bytes"] = sim.memory_bytes();
-  j["phase_times_s"] = {{"pair", pt.pair}, {"neighbor", pt.neighbor}, {"sort", pt.sort}, {"integrate", pt.integrate},
-                        {"other", std::max(0.0, wall - loop)}};
+  // other: set-up, the guard's snapshots, the settle checks, progress and the final
+  // measurement: the wall time that no phase holds.
+  j["phase_times_s"] = {{"pair", pt.pair},           {"neighbor", pt.neighbor},
+                        {"sort", pt.sort},           {"integrate", pt.integrate},
+                        {"output", output_s},        {"other", std::max(0.0, wall - loop - output_s)}};
   j["placement_attempts"] = sim.placement_attempts();
   j["check"] = {{"omega_dt_pair", check.omega_dt_pair}, {"omega_dt_wall", check.omega_dt_wall}, {"passed", check.ok()}};
   j["version"] = DEMPACK_VERSION;

@@ -392,8 +392,11 @@ void Simulation::rebuild() {
   const bool resort = force_resort_ || builds_since_sort_ + 1 >= static_cast<std::size_t>(std::max(1, scene_.sort_every));
   const auto t0 = Clock::now();
   scratch_.parts = part_;  // the ranges of the last build: which thread advances which particles
+  const double sorted0 = scratch_.sort_seconds;
   arena_->execute([&] { rebuild_neighbors(store_, list_, policy_, resort, scratch_); });
-  times_.neighbor += since(t0);
+  const double sort_s = scratch_.sort_seconds - sorted0;  // the re-sort's share of the build
+  times_.sort += sort_s;
+  times_.neighbor += std::max(0.0, since(t0) - sort_s);
   builds_since_sort_ = resort ? 0 : builds_since_sort_ + 1;
   force_resort_ = false;
   need_rebuild_ = false;

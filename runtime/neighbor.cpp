@@ -1,6 +1,7 @@
 #include "runtime/neighbor.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
@@ -588,6 +589,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   std::vector<std::int32_t> order;
   bool moved = false;
   if (resort) {
+    const auto t_sort = std::chrono::steady_clock::now();
     // A settled bed often keeps its order: then there is nothing to move.
     order = morton_order(s, p);
     bool same = true;
@@ -595,6 +597,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     moved = !same;
     if (moved) s.permute(order, scratch.parts);  // refreshes the records too
     else s.refresh_records(scratch.parts);
+    scratch.sort_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_sort).count();
   } else {
     s.refresh_records(scratch.parts);
   }

@@ -138,6 +138,9 @@ struct NeighborScratch {
   // lists and records it writes are those it reads in the steps. Empty or stale
   // (another size): an even split. It never changes the list.
   std::vector<std::size_t> parts;
+  // Seconds spent re-sorting the storage (the Morton order and the permutation), summed
+  // over the rebuilds that re-sorted: the engine reports them as its sort phase.
+  double sort_seconds = 0.0;
 };
 
 // Rebuilds `list` for the current positions (history carried over by id pairs) and

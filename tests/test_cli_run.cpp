@@ -154,5 +154,29 @@ TEST_F(CliRun, SummaryValuesAreConsistent) {
   EXPECT_DOUBLE_EQ(j["kinetic_energy_J"].get<double>(), et + er);
 }
 
+// phase_times_s splits the wall time: the stepping phases (the re-sorts of the storage
+// apart from the list builds), the output (frames at 0 and 2 ms, observables samples),
+// and the rest; particle_steps_per_s counts the stepping phases only.
+TEST_F(CliRun, PhaseTimesSplitTheWallTime) {
+  ASSERT_EQ(status_, 0) << stderr_;
+  const nlohmann::json j = summary();
+  const auto& pt = j["phase_times_s"];
+  double sum = 0.0;
+  for (const char* k : {"pair", "neighbor", "sort", "integrate", "output", "other"}) {
+    ASSERT_TRUE(pt.contains(k)) << "phase_times_s lacks " << k;
+    EXPECT_GE(pt[k].get<double>(), 0.0) << k;
+    sum += pt[k].get<double>();
+  }
+  // 2000 steps of a falling bed rebuild its lists dozens of times, every 4th with a re-sort.
+  EXPECT_GT(pt["sort"].get<double>(), 0.0);
+  EXPECT_GT(pt["neighbor"].get<double>(), 0.0);
+  EXPECT_GT(pt["output"].get<double>(), 0.0);
+  const double wall = j["wall_time_s"].get<double>();
+  EXPECT_NEAR(sum, wall, 1e-9 * wall + 1e-12) << "the phases and the rest add up to the wall time";
+  const double loop = pt["pair"].get<double>() + pt["neighbor"].get<double>() + pt["sort"].get<double>() +
+                      pt["integrate"].get<double>();
+  EXPECT_NEAR(j["particle_steps_per_s"].get<double>(), 2000.0 * 200.0 / loop, 1e-6 * 2000.0 * 200.0 / loop);
+}
+
 }  // namespace
 }  // namespace dempack
