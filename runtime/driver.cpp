@@ -584,9 +584,20 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   j["version"] = DEMPACK_VERSION;
   j["build"] = DEMPACK_BUILD_FLAGS;
   write_text_atomically(dir / "summary.json", j.dump(2) + "\n");
-  if (!opt.quiet)
+  if (!opt.quiet) {
     std::cerr << "dempack: " << stop_reason << " after " << sim.steps() << " steps (" << sim.time() * 1e3 << " ms) in "
               << wall << " s; packing density " << fin.packing << ", z = " << fin.z << '\n';
+    // Where the wall time went, as LAMMPS ends a run (summary.json: phase_times_s).
+    std::ostringstream t;
+    t << "  phase          time (s)  % of wall\n";
+    for (const char* k : {"pair", "neighbor", "sort", "integrate", "output", "other"}) {
+      const double v = j["phase_times_s"][k].get<double>();
+      char line[96];
+      std::snprintf(line, sizeof line, "  %-10s %12.6f %10.1f\n", k, v, wall > 0 ? 100.0 * v / wall : 0.0);
+      t << line;
+    }
+    std::cerr << t.str();
+  }
   std::cout << dir.string() << '\n';
   out.summary = std::move(j);
   return out;

@@ -178,5 +178,35 @@ TEST_F(CliRun, PhaseTimesSplitTheWallTime) {
   EXPECT_NEAR(j["particle_steps_per_s"].get<double>(), 2000.0 * 200.0 / loop, 1e-6 * 2000.0 * 200.0 / loop);
 }
 
+// Without --quiet a run ends with the phase table on stderr, as LAMMPS's runs do: the
+// same six phases as summary.json, each with its share of the wall time.
+TEST(CliRunTable, EndsWithThePhaseTable) {
+  const fs::path tmp = fs::temp_directory_path() / ("dempack-phasetable-" + std::to_string(::getpid()));
+  fs::remove_all(tmp);
+  fs::create_directories(tmp);
+  const testio::Cli r = testio::run_cli({"run", "scenes/demo.toml", "--set", "particles.count=100", "--set",
+                                         "run.stop=duration", "--set", "run.duration=0.3 ms", "--threads", "1",
+                                         "--no-trajectory", "--out", (tmp / "run").string()},
+                                        tmp);
+  ASSERT_EQ(r.status, 0) << r.err;
+  const std::size_t head = r.err.find("phase          time (s)  % of wall");
+  ASSERT_NE(head, std::string::npos) << r.err;
+  const auto j = nlohmann::json::parse(slurp(tmp / "run" / "summary.json"));
+  const double wall = j["wall_time_s"].get<double>();
+  double percent = 0.0;
+  std::size_t at = head;
+  for (const char* k : {"pair", "neighbor", "sort", "integrate", "output", "other"}) {
+    const std::regex row(std::string("\\n  ") + k + " +([0-9.]+) +([0-9.]+)\\n");
+    std::smatch m;
+    const std::string rest = r.err.substr(at);
+    ASSERT_TRUE(std::regex_search(rest, m, row)) << k << " row missing:\n" << r.err;
+    EXPECT_NEAR(std::stod(m[1].str()), j["phase_times_s"][k].get<double>(), 1e-6) << k;
+    percent += std::stod(m[2].str());
+    at += static_cast<std::size_t>(m.position(0)) + 1;
+  }
+  EXPECT_NEAR(percent, 100.0, 0.35) << "the rows' shares of " << wall << " s";
+  fs::remove_all(tmp);
+}
+
 }  // namespace
 }  // namespace dempack
