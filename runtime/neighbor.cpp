@@ -417,11 +417,110 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
   }
   return below;
 }
+
+// The same sort with 32-bit keys, (id << 16) | slot, where every id and slot is below
+// 2^16 (up to 65536 particles; ids are 0 .. n-1): 16 keys per register, so a list of
+// 9-64 items takes half the registers, and each register is sorted by a bitonic network
+// of 10 layers and the registers merged as above. Unsigned key order is id order (ids
+// are distinct). With the attraction's lists of about 29 (paper-mono-soft-eps10) the
+// build took 0.83 of the 64-bit sort's time (`BM_NeighborBuild`, 8 rounds), whole runs'
+// neighbour phase 0.93 on one thread and 0.90 on two (docs/performance.md, session 13);
+// lists of up to 8 keep the 64-bit register, whose network has 6 layers.
+template <unsigned NREG>
+inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me) {
+  static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
+  // A layer: lane i against lane i ^ j; the lanes in `upper` keep the larger key. The
+  // network's 10 layers (k = 2..16, j = k/2..1) and the cleaner's 4 (k = 16), as tables.
+  struct Layers {
+    alignas(64) std::int32_t perm[4][16];  // j = 1, 2, 4, 8
+    std::uint16_t upper[5][4];             // [log2 k - 1][log2 j]
+  };
+  static constexpr Layers L = [] {
+    Layers t{};
+    for (unsigned lj = 0; lj < 4; ++lj)
+      for (unsigned i = 0; i < 16; ++i) t.perm[lj][i] = static_cast<std::int32_t>(i ^ (1u << lj));
+    for (unsigned lk = 0; lk < 4; ++lk)
+      for (unsigned lj = 0; lj < 4; ++lj) {
+        unsigned m = 0;
+        for (unsigned i = 0; i < 16; ++i) m |= static_cast<unsigned>(((i >> lj) & 1u) != ((i >> (lk + 1)) & 1u)) << i;
+        t.upper[lk][lj] = static_cast<std::uint16_t>(m);
+      }
+    return t;
+  }();
+  auto layer = [](__m512i& v, unsigned lj, unsigned lk) __attribute__((always_inline)) {
+    const __m512i w = _mm512_permutexvar_epi32(_mm512_load_si512(L.perm[lj]), v);
+    v = _mm512_mask_blend_epi32(static_cast<__mmask16>(L.upper[lk][lj]), _mm512_min_epu32(v, w), _mm512_max_epu32(v, w));
+  };
+  auto clean16 = [&](__m512i& v) __attribute__((always_inline)) {
+    for (int lj = 3; lj >= 0; --lj) layer(v, static_cast<unsigned>(lj), 3);  // k = 16: all ascending
+  };
+  auto live_of = [&](unsigned h) {  // 8-item half h of the run
+    const unsigned lo = 8 * h;
+    return static_cast<__mmask8>(cnt >= lo + 8 ? 0xFFu : cnt > lo ? (1u << (cnt - lo)) - 1u : 0u);
+  };
+  const __m512i low16 = _mm512_set1_epi64(0xFFFF);
+  __m512i v[NREG];
+  for (unsigned r = 0; r < NREG; ++r) {
+    __m256i half[2];
+    for (unsigned h = 0; h < 2; ++h) {
+      const __mmask8 live = live_of(2 * r + h);
+      // (id, slot) as id | slot << 32 -> (id << 16) | slot; unused lanes ~0.
+      const __m512i x = _mm512_maskz_loadu_epi64(live, b + 8 * (2 * r + h));
+      const __m512i key = _mm512_or_si512(_mm512_slli_epi64(_mm512_and_si512(x, low16), 16),
+                                          _mm512_and_si512(_mm512_srli_epi64(x, 32), low16));
+      half[h] = _mm512_cvtepi64_epi32(_mm512_mask_blend_epi64(live, _mm512_set1_epi64(0xFFFFFFFFll), key));
+    }
+    v[r] = _mm512_inserti64x4(_mm512_castsi256_si512(half[0]), half[1], 1);
+    for (unsigned lk = 0; lk < 4; ++lk)  // k = 2 << lk
+      for (int lj = static_cast<int>(lk); lj >= 0; --lj) layer(v[r], static_cast<unsigned>(lj), lk);
+  }
+  const __m512i reverse = _mm512_setr_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+  auto merge = [&](unsigned o, unsigned k) __attribute__((always_inline)) {
+    __m512i lo[4], hi[4];
+    for (unsigned i = 0; i < k; ++i) {
+      const __m512i x = v[o + i], y = _mm512_permutexvar_epi32(reverse, v[o + 2 * k - 1 - i]);
+      lo[i] = _mm512_min_epu32(x, y);
+      hi[i] = _mm512_max_epu32(x, y);
+    }
+    for (unsigned i = 0; i < k; ++i) {
+      v[o + i] = lo[i];
+      v[o + k + i] = hi[i];
+    }
+    for (unsigned h = 0; h < 2; ++h) {
+      __m512i* w = v + o + h * k;
+      for (unsigned d = k / 2; d >= 1; d /= 2)
+        for (unsigned i = 0; i < k; ++i)
+          if ((i & d) == 0) {
+            const __m512i x = _mm512_min_epu32(w[i], w[i + d]), y = _mm512_max_epu32(w[i], w[i + d]);
+            w[i] = x;
+            w[i + d] = y;
+          }
+      for (unsigned i = 0; i < k; ++i) clean16(w[i]);
+    }
+  };
+  for (unsigned k = 1; k < NREG; k *= 2)
+    for (unsigned o = 0; o < NREG; o += 2 * k) merge(o, k);
+  const __m512i vme = _mm512_set1_epi32(static_cast<std::int32_t>(static_cast<std::uint32_t>(me) << 16));
+  std::int32_t below = 0;
+  for (unsigned r = 0; r < NREG; ++r) {
+    for (unsigned h = 0; h < 2; ++h) {
+      const __mmask8 live = live_of(2 * r + h);
+      const __m512i key = _mm512_cvtepu32_epi64(h == 0 ? _mm512_castsi512_si256(v[r]) : _mm512_extracti64x4_epi64(v[r], 1));
+      // Back to (id, slot): id | slot << 32.
+      const __m512i item = _mm512_or_si512(_mm512_srli_epi64(key, 16), _mm512_slli_epi64(_mm512_and_si512(key, low16), 32));
+      _mm512_mask_storeu_epi64(b + 8 * (2 * r + h), live, item);
+    }
+    const auto live16 = static_cast<__mmask16>(live_of(2 * r) | (static_cast<unsigned>(live_of(2 * r + 1)) << 8));
+    below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epu32_mask(live16, v[r], vme)));
+  }
+  return below;
+}
 #endif
 
 // Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct), and
 // returns how many ids are below `me` (the partners that own the pair).
-// - up to 64 with AVX-512: sorting networks and bitonic merges in registers (below);
+// - up to 64 with AVX-512: sorting networks and bitonic merges in registers (below),
+//   on 32-bit keys beyond 8 items where ids and slots fit 16 bits (`keys16`);
 // - up to 12 otherwise: insertion sort, the common contacts-only lists;
 // - up to 96 (the attraction's longer lists): each item's rank is the number of
 //   smaller ids, counted without branches over a contiguous copy of the ids (the compiler
@@ -458,7 +557,7 @@ inline std::int32_t rank_among(const std::int32_t* ids, std::int32_t n, std::int
 }
 
 inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
-                               std::int32_t me) {
+                               std::int32_t me, bool keys16) {
   const std::ptrdiff_t n = e - b;
   if (n > 96) {
     std::sort(b, e);
@@ -468,6 +567,11 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
   if (n <= 64) {
     const auto cnt = static_cast<unsigned>(n);
     if (cnt <= 8) return sort_in_registers<1>(b, cnt, me);
+    if (keys16) {
+      if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me);
+      if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me);
+      return sort_in_registers16<4>(b, cnt, me);
+    }
     if (cnt <= 16) return sort_in_registers<2>(b, cnt, me);
     if (cnt <= 32) return sort_in_registers<4>(b, cnt, me);
     return sort_in_registers<8>(b, cnt, me);
@@ -627,6 +731,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // read at scattered places, and each line of a grid that the other core wrote is a
   // remote fetch.
   std::vector<Search> grids(T);
+  // Ids and slots below 2^16: the sort's 32-bit keys hold both (sort_in_registers16).
+  const bool keys16 = n <= (std::size_t{1} << 16);
   using BlockOut = NeighborScratch::Block;
   auto& blocks = scratch.blocks;
   blocks.resize(nblocks);
@@ -649,7 +755,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       collect_partners(se, s, p, i, out.items, used);
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
-      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]));
+      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16);
       if (rank_inc) {  // the ids alone: the partners' rank searches read half the lines
         if (out.ids.size() < used) out.ids.resize(out.items.size());
         std::int32_t* ids = out.ids.data() + first;
