@@ -558,6 +558,7 @@ inline std::int32_t rank_among(const std::int32_t* ids, std::int32_t n, std::int
 
 inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
                                std::int32_t me, bool keys16) {
+  (void)keys16;  // AVX-512 only
   const std::ptrdiff_t n = e - b;
   if (n > 96) {
     std::sort(b, e);
