@@ -331,6 +331,40 @@ inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, s
 }
 
 #if defined(__AVX512F__)
+// Merges NREG sorted registers (a power of two) into one sorted run across them, for
+// the register sorts below (lanes of 64 or 32 bits: min, max, a lane reversal and a
+// register's cleaner given). Two runs v[o, o + k) and v[o + k, o + 2k): the first
+// against the second reversed gives the smaller and the larger halves as two bitonic
+// runs, which half-cleaners then sort (across registers, then within).
+template <unsigned NREG, class Min, class Max, class Rev, class Clean>
+__attribute__((always_inline)) inline void merge_runs(__m512i* v, Min mn, Max mx, Rev rev, Clean& clean) {
+  auto merge = [&](unsigned o, unsigned k) __attribute__((always_inline)) {
+    __m512i lo[NREG / 2 > 0 ? NREG / 2 : 1], hi[NREG / 2 > 0 ? NREG / 2 : 1];
+    for (unsigned i = 0; i < k; ++i) {
+      const __m512i x = v[o + i], y = rev(v[o + 2 * k - 1 - i]);
+      lo[i] = mn(x, y);
+      hi[i] = mx(x, y);
+    }
+    for (unsigned i = 0; i < k; ++i) {
+      v[o + i] = lo[i];
+      v[o + k + i] = hi[i];
+    }
+    for (unsigned h = 0; h < 2; ++h) {
+      __m512i* w = v + o + h * k;
+      for (unsigned d = k / 2; d >= 1; d /= 2)
+        for (unsigned i = 0; i < k; ++i)
+          if ((i & d) == 0) {
+            const __m512i x = mn(w[i], w[i + d]), y = mx(w[i], w[i + d]);
+            w[i] = x;
+            w[i + d] = y;
+          }
+      for (unsigned i = 0; i < k; ++i) clean(w[i]);
+    }
+  };
+  for (unsigned k = 1; k < NREG; k *= 2)
+    for (unsigned o = 0; o < NREG; o += 2 * k) merge(o, k);
+}
+
 // sort_by_id's register sort of cnt <= 8 NREG items (NREG = 1, 2, 4 or 8 registers), one
 // instantiation per register count, so that every register index is a constant and the
 // runs never leave the registers.
@@ -375,36 +409,10 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
     layer(v[r], _mm512_setr_epi64(0, 4, 2, 6, 1, 5, 3, 7), 0x50);  // (1,4) (3,6)
     layer(v[r], _mm512_setr_epi64(0, 2, 1, 4, 3, 6, 5, 7), 0x54);  // (1,2) (3,4) (5,6)
   }
-  // Merges the sorted runs v[o, o + k) and v[o + k, o + 2k) (k registers each): the
-  // first against the second reversed gives the smaller and the larger halves as two
-  // bitonic runs, which half-cleaners then sort (across registers, then within).
   const __m512i reverse = _mm512_setr_epi64(7, 6, 5, 4, 3, 2, 1, 0);
-  auto merge = [&](unsigned o, unsigned k) __attribute__((always_inline)) {
-    __m512i lo[4], hi[4];
-    for (unsigned i = 0; i < k; ++i) {
-      const __m512i x = v[o + i], y = _mm512_permutexvar_epi64(reverse, v[o + 2 * k - 1 - i]);
-      lo[i] = _mm512_min_epu64(x, y);
-      hi[i] = _mm512_max_epu64(x, y);
-    }
-    for (unsigned i = 0; i < k; ++i) {
-      v[o + i] = lo[i];
-      v[o + k + i] = hi[i];
-    }
-    for (unsigned h = 0; h < 2; ++h) {
-      __m512i* w = v + o + h * k;
-      // Half-cleaners across the k registers (register distance d), then within each.
-      for (unsigned d = k / 2; d >= 1; d /= 2)
-        for (unsigned i = 0; i < k; ++i)
-          if ((i & d) == 0) {
-            const __m512i x = _mm512_min_epu64(w[i], w[i + d]), y = _mm512_max_epu64(w[i], w[i + d]);
-            w[i] = x;
-            w[i + d] = y;
-          }
-      for (unsigned i = 0; i < k; ++i) clean8(w[i]);
-    }
-  };
-  for (unsigned k = 1; k < nreg; k *= 2)
-    for (unsigned o = 0; o < nreg; o += 2 * k) merge(o, k);
+  merge_runs<nreg>(
+      v, [](__m512i x, __m512i y) { return _mm512_min_epu64(x, y); }, [](__m512i x, __m512i y) { return _mm512_max_epu64(x, y); },
+      [&](__m512i x) { return _mm512_permutexvar_epi64(reverse, x); }, clean8);
   const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
   const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
   std::int32_t below = 0;
@@ -475,31 +483,9 @@ inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b
       for (int lj = static_cast<int>(lk); lj >= 0; --lj) layer(v[r], static_cast<unsigned>(lj), lk);
   }
   const __m512i reverse = _mm512_setr_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
-  auto merge = [&](unsigned o, unsigned k) __attribute__((always_inline)) {
-    __m512i lo[4], hi[4];
-    for (unsigned i = 0; i < k; ++i) {
-      const __m512i x = v[o + i], y = _mm512_permutexvar_epi32(reverse, v[o + 2 * k - 1 - i]);
-      lo[i] = _mm512_min_epu32(x, y);
-      hi[i] = _mm512_max_epu32(x, y);
-    }
-    for (unsigned i = 0; i < k; ++i) {
-      v[o + i] = lo[i];
-      v[o + k + i] = hi[i];
-    }
-    for (unsigned h = 0; h < 2; ++h) {
-      __m512i* w = v + o + h * k;
-      for (unsigned d = k / 2; d >= 1; d /= 2)
-        for (unsigned i = 0; i < k; ++i)
-          if ((i & d) == 0) {
-            const __m512i x = _mm512_min_epu32(w[i], w[i + d]), y = _mm512_max_epu32(w[i], w[i + d]);
-            w[i] = x;
-            w[i + d] = y;
-          }
-      for (unsigned i = 0; i < k; ++i) clean16(w[i]);
-    }
-  };
-  for (unsigned k = 1; k < NREG; k *= 2)
-    for (unsigned o = 0; o < NREG; o += 2 * k) merge(o, k);
+  merge_runs<NREG>(
+      v, [](__m512i x, __m512i y) { return _mm512_min_epu32(x, y); }, [](__m512i x, __m512i y) { return _mm512_max_epu32(x, y); },
+      [&](__m512i x) { return _mm512_permutexvar_epi32(reverse, x); }, clean16);
   const __m512i vme = _mm512_set1_epi32(static_cast<std::int32_t>(static_cast<std::uint32_t>(me) << 16));
   std::int32_t below = 0;
   for (unsigned r = 0; r < NREG; ++r) {
