@@ -441,7 +441,7 @@ inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b
   // network's 10 layers (k = 2..16, j = k/2..1) and the cleaner's 4 (k = 16), as tables.
   struct Layers {
     alignas(64) std::int32_t perm[4][16];  // j = 1, 2, 4, 8
-    std::uint16_t upper[5][4];             // [log2 k - 1][log2 j]
+    std::uint16_t upper[4][4];             // [log2 k - 1][log2 j]
   };
   static constexpr Layers L = [] {
     Layers t{};
@@ -719,7 +719,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // remote fetch.
   std::vector<Search> grids(T);
   // Ids and slots below 2^16: the sort's 32-bit keys hold both (sort_in_registers16).
-  const bool keys16 = n <= (std::size_t{1} << 16);
+  const bool keys16 = !p.sort_keys64 && n <= (std::size_t{1} << 16);
   using BlockOut = NeighborScratch::Block;
   auto& blocks = scratch.blocks;
   blocks.resize(nblocks);

@@ -59,6 +59,9 @@ struct ListPolicy {
   double width = 0, height = 0;  // box, for the grid
   double r_max = 0;              // largest radius present
   bool own_by_slot = false;      // the owner rule (see above)
+  // The candidates' sort on 64-bit keys at any size, as beyond 65536 particles (where
+  // ids and slots no longer fit the 32-bit keys' 16 bits each): the same lists; tests.
+  bool sort_keys64 = false;
 };
 
 struct NeighborList {

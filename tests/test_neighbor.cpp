@@ -277,17 +277,19 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
       }
 }
 
-// Every length of a particle's list, 0 to 40, through every path of the rebuild's
-// candidate sort (the register networks for up to 8, 16 and 32 items, the rank count
-// beyond): a 2 um disk with k tiny disks on a ring inside its reach, the ids shuffled
+// Every length of a particle's list, 0 to 100, through every path of the rebuild's
+// candidate sort (the register networks on 64-bit keys for up to 8 items, on 32-bit keys
+// for up to 16, 32 and 64, or on 64-bit keys for all of them as beyond 65536 particles;
+// the rank count to 96, std::sort beyond): a 2 um disk with k tiny disks on a ring inside its reach, the ids shuffled
 // against the ring's order (so the grid hands the candidates over out of id order),
 // on both owner rules, with and without a re-sort.
 TEST(Neighbor, EveryListLengthComesOutSortedAndComplete) {
   for (std::size_t k = 0; k <= 100; ++k)  // every sort path: registers to 64, ranks to 96, std::sort beyond
     for (const bool by_slot : {false, true})
-      for (const bool resort : {false, true}) {
+      for (const bool resort : {false, true})
+       for (const bool keys64 : {false, true}) {
         const std::string what = std::to_string(k) + " ring disks" + (by_slot ? ", owner by slot" : ", owner by id") +
-                                 (resort ? ", re-sorted" : "");
+                                 (resort ? ", re-sorted" : "") + (keys64 ? ", 64-bit keys" : "");
         ParticleStore s;
         s.resize(k + 1);
         std::vector<std::size_t> slot_of(k + 1);
@@ -307,6 +309,7 @@ TEST(Neighbor, EveryListLengthComesOutSortedAndComplete) {
         s.set_ghost();
         ListPolicy p = policy_for(s, false, 0.5 * kUm);
         p.own_by_slot = by_slot;
+        p.sort_keys64 = keys64;
         NeighborList l;
         rebuild_neighbors(s, l, p, resort);
         const auto ref = reference_neighbors(s, p, 0.5 * kUm);
