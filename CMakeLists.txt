@@ -95,6 +95,12 @@ if(DEMPACK_BUILD_BENCH)
       add_test(NAME bench_smoke COMMAND dempack_bench --benchmark_min_time=0.01)
       set_tests_properties(bench_smoke PROPERTIES TIMEOUT 300
                            ENVIRONMENT "DEMPACK_BENCH_N=300;DEMPACK_BENCH_WARM_MS=1")
+      # The same with pairs owned by slot, the rule from 12000 disks on: its rebuild
+      # benchmark once threw on a list built under the other rule.
+      add_test(NAME bench_smoke_slot_owner
+               COMMAND dempack_bench --benchmark_min_time=0.01 --benchmark_filter=BM_Step/|BM_PairKernel|BM_NeighborBuild)
+      set_tests_properties(bench_smoke_slot_owner PROPERTIES TIMEOUT 300
+                           ENVIRONMENT "DEMPACK_BENCH_N=300;DEMPACK_BENCH_WARM_MS=1;DEMPACK_BENCH_OWNER=2")
       find_package(Python3 COMPONENTS Interpreter)
       if(Python3_Interpreter_FOUND)
         # The LAMMPS comparison's log parser and tables (it runs no engine).

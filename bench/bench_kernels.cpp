@@ -62,6 +62,9 @@ Prepared& prepared(int index) {
   p.scene = load_scene(std::string(DEMPACK_SOURCE_DIR) + "/scenes/" + kScenes[index] + ".toml", sets);
   EngineOptions opt;
   opt.threads = static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1));
+  // DEMPACK_BENCH_OWNER: 1 = pairs owned by id, 2 = by slot (the CLI's --pair-owner); else auto.
+  const int owner = static_cast<int>(env_or("DEMPACK_BENCH_OWNER", 0));
+  opt.pair_owner = owner == 1 ? PairOwner::Id : owner == 2 ? PairOwner::Slot : PairOwner::Auto;
   p.sim = std::make_unique<Simulation>(p.scene, opt);
   p.sim->run_steps(static_cast<std::int64_t>(env_or("DEMPACK_BENCH_WARM_MS", 6.0) * 1e-3 / p.scene.dt));
   return cache.emplace(index, std::move(p)).first->second;
@@ -148,6 +151,7 @@ void BM_NeighborBuild(benchmark::State& st) {
   pol.width = p.scene.width;
   pol.height = p.scene.height;
   pol.r_max = p.scene.radius_max;
+  pol.own_by_slot = ls[0].by_slot;  // the engine's owner rule (by slot from 12000 disks on)
   tbb::task_arena arena(static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1)));
   NeighborScratch scratch;  // as in the engine: buffers reused between builds
   std::size_t it = 0;

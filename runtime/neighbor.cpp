@@ -369,7 +369,8 @@ __attribute__((always_inline)) inline void merge_runs(__m512i* v, Min mn, Max mx
 // instantiation per register count, so that every register index is a constant and the
 // runs never leave the registers.
 template <unsigned NREG>
-inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me) {
+inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me,
+                                      std::int32_t at, std::uint64_t& later) {
   // The items, sorted in registers: each group of 8 by a sorting network (Knuth's
   // 19 comparators in 6 layers), then the sorted groups merged pairwise (bitonic
   // merges) into one run. Each in-register layer pairs every lane with its partner (a
@@ -415,14 +416,19 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
       [&](__m512i x) { return _mm512_permutexvar_epi64(reverse, x); }, clean8);
   const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
   const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
+  const __m512i vat = _mm512_set1_epi64(at);
   std::int32_t below = 0;
+  std::uint64_t mask = 0;
   for (unsigned r = 0; r < nreg; ++r) {
     const __mmask8 live = live_of(r);
     const __m512i items = _mm512_ror_epi64(v[r], 32);  // back to (id, slot)
     _mm512_mask_storeu_epi64(b + 8 * r, live, items);
     // The ids (low halves) below `me`: the partners that own the pair.
     below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
+    // The slots (high halves) after `at`: the pairs the slot rule gives this particle.
+    mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi64_mask(live, _mm512_srai_epi64(items, 32), vat)) << (8 * r);
   }
+  later = mask;
   return below;
 }
 
@@ -435,7 +441,8 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
 // neighbour phase 0.93 on one thread and 0.90 on two (docs/performance.md, session 13);
 // lists of up to 8 keep the 64-bit register, whose network has 6 layers.
 template <unsigned NREG>
-inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me) {
+inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me,
+                                        std::int32_t at, std::uint64_t& later) {
   static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
   // A layer: lane i against lane i ^ j; the lanes in `upper` keep the larger key. The
   // network's 10 layers (k = 2..16, j = k/2..1) and the cleaner's 4 (k = 16), as tables.
@@ -487,7 +494,9 @@ inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b
       v, [](__m512i x, __m512i y) { return _mm512_min_epu32(x, y); }, [](__m512i x, __m512i y) { return _mm512_max_epu32(x, y); },
       [&](__m512i x) { return _mm512_permutexvar_epi32(reverse, x); }, clean16);
   const __m512i vme = _mm512_set1_epi32(static_cast<std::int32_t>(static_cast<std::uint32_t>(me) << 16));
+  const __m512i vat = _mm512_set1_epi32(at), low16x = _mm512_set1_epi32(0xFFFF);
   std::int32_t below = 0;
+  std::uint64_t mask = 0;
   for (unsigned r = 0; r < NREG; ++r) {
     for (unsigned h = 0; h < 2; ++h) {
       const __mmask8 live = live_of(2 * r + h);
@@ -498,10 +507,40 @@ inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b
     }
     const auto live16 = static_cast<__mmask16>(live_of(2 * r) | (static_cast<unsigned>(live_of(2 * r + 1)) << 8));
     below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epu32_mask(live16, v[r], vme)));
+    // The slots (low 16 bits) after `at`.
+    mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi32_mask(live16, _mm512_and_si512(v[r], low16x), vat)) << (16 * r);
   }
+  later = mask;
   return below;
 }
 #endif
+
+// The slot rule's owned entries of a list: bit e set where item e's slot is later than
+// `me` (the first 64 items; count_later counts all), for the sorts that do not end in
+// registers. With AVX-512 eight items per compare (their slots are the upper halves of
+// the 64-bit items).
+inline std::uint64_t later_slots(const std::pair<std::int32_t, std::int32_t>* b, std::int32_t c, std::int32_t me) {
+  std::uint64_t mask = 0;
+#if defined(__AVX512F__)
+  const __m512i vme = _mm512_set1_epi64(me);
+  const std::int32_t n = std::min(c, 64);
+  for (std::int32_t e = 0; e < n; e += 8) {
+    const std::int32_t left = n - e;
+    const __mmask8 m = left >= 8 ? static_cast<__mmask8>(0xFF) : static_cast<__mmask8>((1u << left) - 1u);
+    const __m512i v = _mm512_maskz_loadu_epi64(m, b + e);
+    const __mmask8 later = _mm512_mask_cmpgt_epi64_mask(m, _mm512_srai_epi64(v, 32), vme);
+    mask |= static_cast<std::uint64_t>(later) << e;
+  }
+#else
+  for (std::int32_t e = 0; e < std::min(c, 64); ++e) mask |= static_cast<std::uint64_t>(b[e].second > me) << e;
+#endif
+  return mask;
+}
+inline std::int32_t count_later(const std::pair<std::int32_t, std::int32_t>* b, std::int32_t c, std::int32_t me) {
+  std::int32_t k = 0;
+  for (std::int32_t e = 0; e < c; ++e) k += b[e].second > me;
+  return k;
+}
 
 // Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct), and
 // returns how many ids are below `me` (the partners that own the pair).
@@ -542,26 +581,31 @@ inline std::int32_t rank_among(const std::int32_t* ids, std::int32_t n, std::int
 #endif
 }
 
+// `later` receives the slot rule's mask of the sorted run (later_slots(b, n, at)). The
+// register sorts compare the slots in their registers, one compare per register: the
+// scalar loop of shifts and ors over the stored run that this replaced was worth
+// 0.92-0.99 of the slot rule's whole build (`BM_NeighborBuild`, 5 rounds).
 inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
-                               std::int32_t me, bool keys16) {
+                               std::int32_t me, bool keys16, std::int32_t at, std::uint64_t& later) {
   (void)keys16;  // AVX-512 only
   const std::ptrdiff_t n = e - b;
   if (n > 96) {
     std::sort(b, e);
+    later = later_slots(b, static_cast<std::int32_t>(n), at);
     return count_below(b, n, me);
   }
 #if defined(__AVX512F__)
   if (n <= 64) {
     const auto cnt = static_cast<unsigned>(n);
-    if (cnt <= 8) return sort_in_registers<1>(b, cnt, me);
+    if (cnt <= 8) return sort_in_registers<1>(b, cnt, me, at, later);
     if (keys16) {
-      if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me);
-      if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me);
-      return sort_in_registers16<4>(b, cnt, me);
+      if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me, at, later);
+      if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me, at, later);
+      return sort_in_registers16<4>(b, cnt, me, at, later);
     }
-    if (cnt <= 16) return sort_in_registers<2>(b, cnt, me);
-    if (cnt <= 32) return sort_in_registers<4>(b, cnt, me);
-    return sort_in_registers<8>(b, cnt, me);
+    if (cnt <= 16) return sort_in_registers<2>(b, cnt, me, at, later);
+    if (cnt <= 32) return sort_in_registers<4>(b, cnt, me, at, later);
+    return sort_in_registers<8>(b, cnt, me, at, later);
   }
 #endif
   if (n > 12) {
@@ -575,6 +619,7 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
       tmp[rank] = b[k];
     }
     std::copy(tmp, tmp + n, b);
+    later = later_slots(b, static_cast<std::int32_t>(n), at);
     return count_below(b, n, me);
   }
   for (auto* it = b + 1; it < e; ++it) {
@@ -586,6 +631,7 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
     }
     *h = v;
   }
+  later = later_slots(b, static_cast<std::int32_t>(n), at);
   return count_below(b, n, me);
 }
 
@@ -742,7 +788,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       collect_partners(se, s, p, i, out.items, used);
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
-      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16);
+      std::uint64_t later = 0;
+      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later);
       if (rank_inc) {  // the ids alone: the partners' rank searches read half the lines
         if (out.ids.size() < used) out.ids.resize(out.items.size());
         std::int32_t* ids = out.ids.data() + first;
@@ -751,14 +798,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       // The pairs this particle owns: partners in later slots.
       std::int32_t own = c - below;  // by id: the items from `below` on (no mask needed)
       if (by_slot) {
-        own = 0;
-        std::uint64_t mask = 0;
-        for (std::int32_t e = 0; e < c; ++e) {
-          const bool mine = it[e].second > static_cast<std::int32_t>(i);
-          own += mine;
-          mask |= static_cast<std::uint64_t>(mine) << (e & 63);
-        }
-        out.ownmask[i - i0] = mask;
+        own = c <= 64 ? __builtin_popcountll(later) : count_later(it, c, static_cast<std::int32_t>(i));
+        out.ownmask[i - i0] = later;
       }
       out.offs[i - i0] = static_cast<std::int32_t>(first);
       out.below[i - i0] = below;
@@ -883,8 +924,17 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     pos.assign(n, 0);
     visit();
   }
-      {
-        per_thread([&](std::size_t t) {
+  // One instantiation per owner rule, thread mode and carry (and for the slot rule's
+  // carry, re-sort or not), so that none of them is tested per entry (whole 6 ms runs on
+  // one thread: the neighbour phase 0.93-0.95 of the run-time flags', with the carry's
+  // change below, bits unchanged).
+  auto fill = [&]<bool BySlot, bool RankInc, bool Carry, bool Moved>(std::size_t t) {
+         static_assert(BySlot || !Moved, "only the slot rule's carry looks at the partner's old slot");
+         const std::int32_t* const ord = order.data();
+         auto oslot = [ord](std::size_t k) __attribute__((always_inline)) {
+           if constexpr (Moved) return static_cast<std::size_t>(ord[k]);
+           else return k;
+         };
          for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
           const BlockOut& in = blocks[b];
           const std::size_t i0 = b * kBlock;
@@ -902,7 +952,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             // larger partner id), or by slot whichever of the two had the smaller old slot.
             // Where it is this particle, its old row is walked alongside (both by partner id).
             std::size_t h = 0, he = 0, ob = 0, os = 0;
-            if (carry) {
+            if constexpr (Carry) {
               os = old_slot(i);
               ob = static_cast<std::size_t>(old_pair_start[os]);
               he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
@@ -910,12 +960,12 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             auto mine = [&](std::size_t e) __attribute__((always_inline)) {
               const std::int32_t slot = it[e].second;
               const std::int32_t partner = it[e].first;
-              const bool second = e < below;  // this particle has the larger id
+              const bool second = BySlot && e < below;  // this particle has the larger id
               list.pi[q] = second ? slot : si;
               list.pj[q] = second ? si : slot;
               list.partner_id[q] = partner;
               list.inc[base + e] = static_cast<std::int32_t>(2 * q + (second ? 1 : 0));
-              if (rank_inc) {  // the partner's entry: the other side of the pair
+              if constexpr (RankInc) {  // the partner's entry: the other side of the pair
                 const auto ps = static_cast<std::size_t>(slot);
                 const BlockOut& pb = blocks[ps / kBlock];
                 const std::int32_t* pids = pb.ids.data() + pb.offs[ps % kBlock];
@@ -923,32 +973,56 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
                 list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = static_cast<std::int32_t>(2 * q + (second ? 0 : 1));
               }
               double d = 0.0;
-              if (carry) {
-                const auto ps = by_slot ? old_slot(static_cast<std::size_t>(slot)) : 0;
-                if (!by_slot || ps > os) {
-                  while (h < he && old_partner_id[ob + h] < partner) ++h;
-                  if (h < he && old_partner_id[ob + h] == partner) d = old_delta[ob + h];
-                } else {
-                  d = old_delta_in_row(ps, me);
+              if constexpr (Carry) {
+                // This particle's old row first: it holds the pair if this particle owned
+                // it. Otherwise, and only after a re-sort under the slot rule, the
+                // partner may have owned it (a smaller old slot; 2.3% of the pairs in a
+                // 6 ms paper-mono-soft run). Testing the partner's old slot before every
+                // walk instead made this pass 1.3x slower under the slot rule (probe timers).
+                while (h < he && old_partner_id[ob + h] < partner) ++h;
+                if (h < he && old_partner_id[ob + h] == partner) {
+                  d = old_delta[ob + h];
+                } else if constexpr (BySlot && Moved) {
+                  const std::size_t ps = oslot(static_cast<std::size_t>(slot));
+                  if (ps < os) d = old_delta_in_row(ps, me);
                 }
               }
               list.delta[q] = d;
               ++q;
             };
-            if (!by_slot) {
+            if constexpr (!BySlot) {
               for (std::size_t e = below; e < cnt; ++e) mine(e);  // by id: the tail
-            } else if (cnt <= 64) {
-              for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
             } else {
-              for (std::size_t e = 0; e < cnt; ++e)
-                if (it[e].second > si) mine(e);
+              if (cnt <= 64) {
+                for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
+              } else {
+                for (std::size_t e = 0; e < cnt; ++e)
+                  if (it[e].second > si) mine(e);
+              }
             }
             s.x_ref[i] = s.x[i];
             s.y_ref[i] = s.y[i];
           }
          }
-        });
+  };
+  per_thread([&](std::size_t t) {
+    auto go = [&]<bool BySlot, bool RankInc>() {
+      if (!carry) fill.template operator()<BySlot, RankInc, false, false>(t);
+      else if constexpr (BySlot) {
+        if (moved) fill.template operator()<true, RankInc, true, true>(t);
+        else fill.template operator()<true, RankInc, true, false>(t);
+      } else {
+        fill.template operator()<false, RankInc, true, false>(t);
       }
+    };
+    if (by_slot) {
+      if (rank_inc) go.template operator()<true, true>();
+      else go.template operator()<true, false>();
+    } else {
+      if (rank_inc) go.template operator()<false, true>();
+      else go.template operator()<false, false>();
+    }
+  });
   // The finish pass's lane tables (NeighborList::lane_off): a block's steps are its
   // largest count; each thread fills the blocks of 8 within its blocks of kBlock. Only
   // the AVX-512 finish pass reads them, so other targets do not build them.
