@@ -671,24 +671,26 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
   }
   // Keys are unique (id in the low half), so the order is total and any correct sort
   // gives the same permutation. Between two re-sorts the particles move by less than the
-  // skin, so the storage (the last sort's order) is nearly sorted by the new keys: an
-  // insertion sort finishes in about n steps (a settled bed: no key changes at all). It
-  // gives up after a budget of moves proportional to n, and std::sort takes over.
+  // skin, so the storage (the last sort's order) is nearly sorted by the new keys; but
+  // a few particles cross a coarse level of the Z-curve and their keys jump far, which
+  // made an insertion sort give up (and std::sort take over) at 55 of 62 re-sorts of a
+  // 6 ms paper-mono-soft run. So one pass keeps, in place, every key above the last kept
+  // one and below its successor (an increasing run of nearly all keys), sets the others
+  // aside, sorts those few and merges them back.
   {
-    std::size_t moves = 0;
-    const std::size_t budget = 16 * s.n + 1024;
-    std::size_t k = 1;
-    for (; k < keyed.size() && moves <= budget; ++k) {
+    std::vector<std::pair<std::uint64_t, std::int32_t>> aside;
+    std::size_t w = 0;
+    const std::size_t m = keyed.size();
+    for (std::size_t k = 0; k < m; ++k) {
       const auto v = keyed[k];
-      std::size_t h = k;
-      while (h > 0 && keyed[h - 1].first > v.first) {
-        keyed[h] = keyed[h - 1];
-        --h;
-      }
-      moves += k - h;
-      keyed[h] = v;
+      const bool up = w == 0 || v.first > keyed[w - 1].first;
+      const bool below_next = k + 1 == m || v.first < keyed[k + 1].first;
+      if (up && below_next) keyed[w++] = v;  // w <= k: keyed[k + 1] is still unread
+      else aside.push_back(v);
     }
-    if (k < keyed.size()) std::sort(keyed.begin(), keyed.end());
+    std::sort(aside.begin(), aside.end());
+    std::copy(aside.begin(), aside.end(), keyed.begin() + static_cast<std::ptrdiff_t>(w));
+    std::inplace_merge(keyed.begin(), keyed.begin() + static_cast<std::ptrdiff_t>(w), keyed.end());
   }
   std::vector<std::int32_t> order(s.n);
   for (std::size_t k = 0; k < s.n; ++k) order[k] = keyed[k].second;
@@ -732,7 +734,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     bool same = true;
     for (std::size_t k = 0; k < n && same; ++k) same = order[k] == static_cast<std::int32_t>(k);
     moved = !same;
-    if (moved) s.permute(order, scratch.parts);  // refreshes the records too
+    if (moved) s.permute(order, scratch.parts, &scratch.spare);  // refreshes the records too
     else s.refresh_records(scratch.parts);
     scratch.sort_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_sort).count();
   } else {

@@ -62,15 +62,31 @@ void ParticleStore::refresh_records(const std::vector<std::size_t>& parts) {
   });
 }
 
-void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts) {
-  // Each thread writes the new slots of its range in every array (a copy, the same for
-  // any split).
+void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts, Spare* spare) {
   avec<double>* doubles[] = {&x,  &y,  &vx,    &vy,    &theta, &omega, &fx,           &fy,           &tq,           &r,
                              &m,  &inv_m, &inv_I, &x_ref, &y_ref, &wall_delta[0], &wall_delta[1], &wall_delta[2], &wall_delta[3]};
+  const std::size_t T = arena_threads();
+  if (spare && T == 1) {
+    // One array at a time through the spare buffer (the ghost and anything past n as
+    // they are).
+    auto through = [&](auto& v, auto& buf) {
+      buf.resize(v.size());
+      for (std::size_t k = 0; k < n; ++k) buf[k] = v[static_cast<std::size_t>(order[k])];
+      for (std::size_t k = n; k < v.size(); ++k) buf[k] = v[k];
+      v.swap(buf);
+    };
+    for (auto* v : doubles)
+      if (!v->empty()) through(*v, spare->d);
+    through(id, spare->id);
+    for (std::size_t k = 0; k < n; ++k) slot_of_id[static_cast<std::size_t>(id[k])] = static_cast<std::int32_t>(k);
+    refresh_records(parts);
+    return;
+  }
+  // Each thread writes the new slots of its range in every array (a copy, the same for
+  // any split).
   std::vector<avec<double>> out(std::size(doubles));
   for (std::size_t a = 0; a < out.size(); ++a) out[a].resize(doubles[a]->size());
   std::vector<std::int64_t> id_out(id.size());
-  const std::size_t T = arena_threads();
   const auto ranges = thread_ranges(parts, n, T);
   for_each_thread(T, [&](std::size_t t) {
     const std::size_t b = ranges[t], e = ranges[t + 1];

@@ -566,6 +566,66 @@ TEST(Neighbor, MortonOrderIsSortedPermutation) {
   }
 }
 
+// The Morton order as ids does not depend on the storage order it starts from: from the
+// last sort's order with a few disks moved across the box (keys that jump far along the
+// Z-curve, the pass that sets keys aside) and from a scrambled store (nearly every key
+// set aside) it is the same.
+TEST(Neighbor, MortonOrderIsTheSameFromAnyStorageOrder) {
+  ParticleStore s = dense_store();
+  const ListPolicy p = policy_for(s, false, 0.5 * kUm);
+  s.permute(morton_order(s, p));
+  ASSERT_EQ(morton_order(s, p), identity(s.n));
+  SplitMix64 g(21);
+  std::size_t jumped = 0;
+  for (std::size_t i = 0; i < s.n; i += 29, ++jumped) {  // about 3% of the disks
+    s.x[i] = p.width * static_cast<double>(g.next() % 1000) / 1000.0;
+    s.y[i] = p.height * static_cast<double>(g.next() % 1000) / 1000.0;
+  }
+  ASSERT_GT(jumped, 10u);
+  auto ids_of = [](const ParticleStore& st, const std::vector<std::int32_t>& order) {
+    std::vector<std::int64_t> ids;
+    for (const auto k : order) ids.push_back(st.id[static_cast<std::size_t>(k)]);
+    return ids;
+  };
+  const auto near = ids_of(s, morton_order(s, p));
+  EXPECT_NE(near, ids_of(s, identity(s.n))) << "the moved disks should have changed the order";
+  ParticleStore t = s;
+  std::vector<std::int32_t> shuffle = identity(t.n);
+  for (std::size_t k = t.n - 1; k > 0; --k) std::swap(shuffle[k], shuffle[g.next() % (k + 1)]);
+  t.permute(shuffle);
+  EXPECT_EQ(ids_of(t, morton_order(t, p)), near);
+}
+
+// On one thread a permutation through the spare buffer (the engine's re-sort) moves
+// every array as the plain one does, and the buffer serves again.
+TEST(Neighbor, PermuteThroughTheSpareBufferEqualsThePlainOne) {
+  ParticleStore base = dense_store();
+  for (std::size_t i = 0; i < base.n; ++i) {
+    base.theta[i] = 0.01 * static_cast<double>(i);
+    base.x_ref[i] = base.x[i] + 1e-9;
+    base.wall_delta[i % 4][i] = 1e-8 * static_cast<double>(i + 1);
+  }
+  base.refresh_records();
+  SplitMix64 g(23);
+  ParticleStore::Spare spare;
+  ParticleStore a = base, b = base;
+  tbb::task_arena one(1);
+  for (int round = 0; round < 2; ++round) {
+    std::vector<std::int32_t> order = identity(base.n);
+    for (std::size_t k = base.n - 1; k > 0; --k) std::swap(order[k], order[g.next() % (k + 1)]);
+    a.permute(order);
+    one.execute([&] { b.permute(order, {}, &spare); });
+    ASSERT_EQ(b.id, a.id);
+    ASSERT_EQ(b.slot_of_id, a.slot_of_id);
+    for (auto v : {&ParticleStore::x, &ParticleStore::y, &ParticleStore::vx, &ParticleStore::vy, &ParticleStore::theta,
+                   &ParticleStore::omega, &ParticleStore::r, &ParticleStore::m, &ParticleStore::inv_m, &ParticleStore::inv_I,
+                   &ParticleStore::x_ref, &ParticleStore::y_ref, &ParticleStore::rec})
+      ASSERT_EQ(b.*v, a.*v);
+    for (std::size_t w = 0; w < 4; ++w) ASSERT_EQ(b.wall_delta[w], a.wall_delta[w]);
+    ASSERT_EQ(spare.d.size(), base.n + 1) << "the spare keeps the last array's old contents";
+  }
+}
+
 TEST(Neighbor, MortonOrderBreaksTiesById) {
   // Groups of disks at one position each share a cell whatever the grid: every group
   // must come out contiguous and in ascending id order.
