@@ -97,7 +97,11 @@ def run_dempack(binary, scene, threads, steps, outdir):
     subprocess.run(args, check=True, stdout=subprocess.DEVNULL)
     j = json.load(open(os.path.join(outdir, "summary.json")))
     pt = j["phase_times_s"]
-    loop = sum(pt[k] for k in ("pair", "neighbor", "sort", "integrate"))
+    # The stepping loop as LAMMPS's "Loop time" counts its own: everything between set-up
+    # and the end but the output (which both runs turn off). Before loop_time_s existed the
+    # four phases were used, which left out the guard's scans and copies (about 4% of a
+    # one-thread mono-soft loop).
+    loop = j.get("loop_time_s") or sum(pt[k] for k in ("pair", "neighbor", "sort", "integrate"))
     phases = {"pair": pt["pair"], "neighbor": pt["neighbor"] + pt["sort"], "integrate": pt["integrate"],
               "builds": j.get("neighbor", {}).get("list_builds")}
     return loop, j["n_particles"], j["particles_outside_box"], j["threads"], phases

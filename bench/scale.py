@@ -50,7 +50,7 @@ def run_once(binary, n, ms, threads, workdir):
         sys.exit(f"scale: run N={n}, {ms} ms failed:\n{err}")
     with open(summary_path) as fh:
         s = json.load(fh)
-    loop = sum(s["phase_times_s"][k] for k in ("pair", "neighbor", "sort", "integrate"))
+    loop = s.get("loop_time_s") or sum(s["phase_times_s"][k] for k in ("pair", "neighbor", "sort", "integrate"))
     return {"cpu_s": ru.ru_utime + ru.ru_stime, "loop_s": loop, "maxrss_bytes": ru.ru_maxrss * 1024, "steps": s["steps"],
             "entries": s["neighbor"]["entries"], "wall_s": s["wall_time_s"],
             "engine_bytes": s.get("engine_memory_bytes")}

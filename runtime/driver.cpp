@@ -397,6 +397,12 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   std::string stop_reason = sc.stop == StopRule::Duration ? "duration" : "time_cap";
   std::string failure, checkpoint_failure;
   int stopped_by = 0;
+  // The stepping loop's wall time less its output (loop_time_s): the phases with the
+  // guard's last good copies, the settle checks and the progress line, what a user pays
+  // per run beyond set-up and output, and what the comparison with LAMMPS's loop counts.
+  const auto loop0 = Clock::now();
+  const double output_before_loop = output_s;
+  double loop_s = 0.0;
   try {
     while (sim.steps() < total) {
       std::int64_t next = total;
@@ -447,6 +453,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
     failure = e.what();
     failure_details = e.details();
   }
+  loop_s = std::max(0.0, std::chrono::duration<double>(Clock::now() - loop0).count() - (output_s - output_before_loop));
   if (!checkpoint_failure.empty()) {
     if (traj) traj->close();
     std::cerr << "dempack: error: checkpoint not written: " << checkpoint_failure << "\n  stopped at step "
@@ -549,8 +556,8 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   j["dt_s"] = dt;
   j["simulated_time_s"] = sim.time();
   j["wall_time_s"] = wall;
-  const double loop = pt.pair + pt.neighbor + pt.sort + pt.integrate;
-  j["particle_steps_per_s"] = loop > 0 ? static_cast<double>(sim.steps()) * static_cast<double>(n) / loop : 0.0;
+  j["loop_time_s"] = loop_s;
+  j["particle_steps_per_s"] = loop_s > 0 ? static_cast<double>(sim.steps()) * static_cast<double>(n) / loop_s : 0.0;
   j["packing_density"] = fin.packing;
   j["packing_density_overlap_corrected"] = fin.packing_corr;
   j["top_height_m"] = fin.height;
@@ -578,7 +585,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   // measurement: the wall time that no phase holds.
   j["phase_times_s"] = {{"pair", pt.pair},           {"neighbor", pt.neighbor},
                         {"sort", pt.sort},           {"integrate", pt.integrate},
-                        {"output", output_s},        {"other", std::max(0.0, wall - loop - output_s)}};
+                        {"output", output_s},        {"other", std::max(0.0, wall - (pt.pair + pt.neighbor + pt.sort + pt.integrate) - output_s)}};
   j["placement_attempts"] = sim.placement_attempts();
   j["check"] = {{"omega_dt_pair", check.omega_dt_pair}, {"omega_dt_wall", check.omega_dt_wall}, {"passed", check.ok()}};
   j["version"] = DEMPACK_VERSION;

@@ -481,7 +481,13 @@ void Simulation::request_rebuild(bool resort) {
 void Simulation::step() {
   if (need_rebuild_) {
     rebuild();
+    // The guard's scan of the new list and the threads' new ranges belong to the build's
+    // cost: counted with it (they were in no phase, and the comparison with LAMMPS left
+    // them out of dempack's loop).
+    const auto tg = Clock::now();
     check_overlaps();
+    if (parts_built_ != list_.builds) update_parts();
+    times_.neighbor += since(tg);
   }
   const std::size_t n = store_.n;
   auto t0 = Clock::now();

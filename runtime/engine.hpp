@@ -76,8 +76,9 @@ ResolvedEffects resolve_effects(const SceneConfig& sc);
 kernels::LawParams law_params(const SceneConfig& sc);
 
 struct PhaseTimes {  // seconds spent per phase
-  // neighbor: the list builds, less their re-sorts of the storage, which are `sort`
-  // (the Morton order and the permutation; 0 where no build re-sorted).
+  // neighbor: the list builds with the guard's scan of each new list and the threads' new
+  // ranges, less the builds' re-sorts of the storage, which are `sort` (the Morton order
+  // and the permutation; 0 where no build re-sorted).
   double pair = 0, neighbor = 0, sort = 0, integrate = 0;
   // One thread runs the pair phase and the finish pass as one sweep (runtime/engine.cpp):
   // pair and integrate then hold the split of that time measured on the steps run in two

@@ -113,7 +113,7 @@ TEST_F(CliRun, SummaryHasEveryKey) {
   ASSERT_EQ(status_, 0) << stderr_;
   const nlohmann::json j = summary();
   for (const char* key : {"scene", "seed", "threads", "deterministic", "n_particles", "steps", "dt_s",
-                          "simulated_time_s", "wall_time_s", "particle_steps_per_s", "packing_density",
+                          "simulated_time_s", "wall_time_s", "loop_time_s", "particle_steps_per_s", "packing_density",
                           "coordination_number", "kinetic_energy_J", "state_hash"})
     EXPECT_TRUE(j.contains(key)) << "summary.json lacks " << key;
   EXPECT_EQ(j["scene"], "demo");
@@ -156,7 +156,7 @@ TEST_F(CliRun, SummaryValuesAreConsistent) {
 
 // phase_times_s splits the wall time: the stepping phases (the re-sorts of the storage
 // apart from the list builds), the output (frames at 0 and 2 ms, observables samples),
-// and the rest; particle_steps_per_s counts the stepping phases only.
+// and the rest; particle_steps_per_s counts the stepping loop (loop_time_s).
 TEST_F(CliRun, PhaseTimesSplitTheWallTime) {
   ASSERT_EQ(status_, 0) << stderr_;
   const nlohmann::json j = summary();
@@ -173,8 +173,14 @@ TEST_F(CliRun, PhaseTimesSplitTheWallTime) {
   EXPECT_GT(pt["output"].get<double>(), 0.0);
   const double wall = j["wall_time_s"].get<double>();
   EXPECT_NEAR(sum, wall, 1e-9 * wall + 1e-12) << "the phases and the rest add up to the wall time";
-  const double loop = pt["pair"].get<double>() + pt["neighbor"].get<double>() + pt["sort"].get<double>() +
-                      pt["integrate"].get<double>();
+  // loop_time_s, the stepping loop less its output, holds the four stepping phases and
+  // lies within the wall time less the output; particle_steps_per_s is taken over it.
+  const double phases = pt["pair"].get<double>() + pt["neighbor"].get<double>() + pt["sort"].get<double>() +
+                        pt["integrate"].get<double>();
+  ASSERT_TRUE(j.contains("loop_time_s"));
+  const double loop = j["loop_time_s"].get<double>();
+  EXPECT_GE(loop, phases);
+  EXPECT_LE(loop, wall - pt["output"].get<double>());
   EXPECT_NEAR(j["particle_steps_per_s"].get<double>(), 2000.0 * 200.0 / loop, 1e-6 * 2000.0 * 200.0 / loop);
 }
 
