@@ -170,7 +170,8 @@ def render(header, scenes, threads, times, n_of, steps, phases=None):
                 if t > 1:
                     g = [x / y for x, y in zip(times[(sc, 1, "dempack")], times[(sc, t, "dempack")])]
                     gains.append(f"{sc} {statistics.median(g):.2f}x on {t} ({min(g):.2f}-{max(g):.2f})")
-    lines += ["", "Loop columns: medians of each engine's runs. Ratio and gain: medians (and range) of the "
+    lines += ["", "Loop columns: medians of each engine's runs (LAMMPS: its Loop time; dempack: loop_time_s, "
+              "its stepping loop less output). Ratio and gain: medians (and range) of the "
               "ratios within each repeat, whose runs are adjacent in time."]
     if gains:
         lines += ["", "dempack's own gain over its one-thread loop: " + ", ".join(gains) + "."]
@@ -191,7 +192,8 @@ def phase_table(scenes, threads, phases):
     phase times, medians over the repeats, with the ratio of the medians per phase.
 
     Pair is the pair forces (dempack: the pair kernel; its sums are in the finish pass);
-    Neigh the neighbour lists (dempack: rebuilds with the Morton re-sort); Modify the
+    Neigh the neighbour lists (dempack: rebuilds with the Morton re-sort and the guard's
+    scan of each new list); Modify the
     fixes (integration, gravity, damping, walls), which dempack's finish pass does with
     the pair sums. LAMMPS's Comm, Output and Other are listed apart."""
     def med(key, name):

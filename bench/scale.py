@@ -4,8 +4,9 @@
 The paper's monosized soft scene (scenes/paper-mono-soft.toml) with N disks in a box
 widened at the paper's aspect (300 x 500 um for 5000 disks, both sides x sqrt(N/5000)),
 so the fill stays the same. Each N runs twice, for a short and a longer duration, and
-the cost is the *difference* of the two runs' stepping-loop time (the engine's own phase
-timers in summary.json: pair, neighbour, sort, integrate) over the extra particle-steps.
+the cost is the *difference* of the two runs' stepping-loop time (summary.json's
+loop_time_s; the sum of the phase timers pair, neighbour, sort and integrate where a
+binary predates it) over the extra particle-steps.
 Placement, set-up and output are outside the loop timers, and the difference also
 removes the first steps' warm-up. (The child's CPU time was used before: at N = 5000
 the window's 45 ms drowned in the run-to-run variation of placement.) Peak memory
