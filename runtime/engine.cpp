@@ -1112,7 +1112,7 @@ std::size_t Simulation::memory_bytes() const {
   t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_start);
   const NeighborScratch& c = scratch_;
   t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
-       b(c.pos) + b(c.spare.d) + b(c.spare.id);
+       b(c.pos);
   for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.ids) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask);
   return t;
 }

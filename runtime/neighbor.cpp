@@ -734,7 +734,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     bool same = true;
     for (std::size_t k = 0; k < n && same; ++k) same = order[k] == static_cast<std::int32_t>(k);
     moved = !same;
-    if (moved) s.permute(order, scratch.parts, &scratch.spare);  // refreshes the records too
+    if (moved) s.permute(order, scratch.parts);  // refreshes the records too
     else s.refresh_records(scratch.parts);
     scratch.sort_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t_sort).count();
   } else {

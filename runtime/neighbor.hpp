@@ -141,7 +141,6 @@ struct NeighborScratch {
   // lists and records it writes are those it reads in the steps. Empty or stale
   // (another size): an even split. It never changes the list.
   std::vector<std::size_t> parts;
-  ParticleStore::Spare spare;  // the re-sort's buffer (ParticleStore::permute)
   // Seconds spent re-sorting the storage (the Morton order and the permutation), summed
   // over the rebuilds that re-sorted: the engine reports them as its sort phase.
   double sort_seconds = 0.0;

@@ -8,6 +8,7 @@
 #include <tbb/task_arena.h>
 
 #include <algorithm>
+#include <cstdint>
 #include <iterator>
 
 namespace dempack {
@@ -62,49 +63,62 @@ void ParticleStore::refresh_records(const std::vector<std::size_t>& parts) {
   });
 }
 
-void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts, Spare* spare) {
+void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts) {
+  // In place, cycle by cycle (new slot k takes old slot order[k]): no array is allocated
+  // or zero-filled (fresh copies of the 19 arrays were 60% of a re-sort's permutation on
+  // one thread), and each step of a cycle moves a slot's values in every array at once,
+  // so the walk's dependent loads of `order` are shared by all of them. A cycle within
+  // one thread's range of `parts` is moved by that thread (it then writes the slots it
+  // advances, as the steps' phases do), the few that cross ranges afterwards by this one.
   avec<double>* doubles[] = {&x,  &y,  &vx,    &vy,    &theta, &omega, &fx,           &fy,           &tq,           &r,
                              &m,  &inv_m, &inv_I, &x_ref, &y_ref, &wall_delta[0], &wall_delta[1], &wall_delta[2], &wall_delta[3]};
+  constexpr std::size_t kMax = std::size(doubles);
+  double* arr[kMax];
+  std::size_t na = 0;
+  for (auto* v : doubles)
+    if (!v->empty()) arr[na++] = v->data();  // fx, fy, tq may be unused (empty)
+  std::int64_t* ids = id.data();
   const std::size_t T = arena_threads();
-  if (spare && T == 1) {
-    // One array at a time through the spare buffer (the ghost and anything past n as
-    // they are).
-    auto through = [&](auto& v, auto& buf) {
-      buf.resize(v.size());
-      for (std::size_t k = 0; k < n; ++k) buf[k] = v[static_cast<std::size_t>(order[k])];
-      for (std::size_t k = n; k < v.size(); ++k) buf[k] = v[k];
-      v.swap(buf);
-    };
-    for (auto* v : doubles)
-      if (!v->empty()) through(*v, spare->d);
-    through(id, spare->id);
-    for (std::size_t k = 0; k < n; ++k) slot_of_id[static_cast<std::size_t>(id[k])] = static_cast<std::int32_t>(k);
-    refresh_records(parts);
-    return;
-  }
-  // Each thread writes the new slots of its range in every array (a copy, the same for
-  // any split).
-  std::vector<avec<double>> out(std::size(doubles));
-  for (std::size_t a = 0; a < out.size(); ++a) out[a].resize(doubles[a]->size());
-  std::vector<std::int64_t> id_out(id.size());
   const auto ranges = thread_ranges(parts, n, T);
-  for_each_thread(T, [&](std::size_t t) {
-    const std::size_t b = ranges[t], e = ranges[t + 1];
-    for (std::size_t a = 0; a < out.size(); ++a) {
-      const auto& v = *doubles[a];
-      if (v.empty()) continue;  // an array that is not in use (fx, fy, tq)
-      auto& o = out[a];
-      for (std::size_t k = b; k < e; ++k) o[k] = v[static_cast<std::size_t>(order[k])];
-    }
-    for (std::size_t k = b; k < e; ++k) id_out[k] = id[static_cast<std::size_t>(order[k])];
-  });
-  for (std::size_t a = 0; a < out.size(); ++a) {
-    auto& v = *doubles[a];
-    for (std::size_t k = n; k < v.size(); ++k) out[a][k] = v[k];  // the ghost
-    v.swap(out[a]);
+  auto range_of = [&](std::size_t k) {
+    std::size_t t = 0;
+    while (t + 1 < T && k >= ranges[t + 1]) ++t;
+    return t;
+  };
+  // The cycles' first slots, per range (index T: the cycles that cross ranges).
+  std::vector<std::vector<std::size_t>> starts(T + 1);
+  std::vector<std::uint8_t> seen(n, 0);
+  for (std::size_t k = 0; k < n; ++k) {
+    if (seen[k] || static_cast<std::size_t>(order[k]) == k) continue;
+    const std::size_t t0 = range_of(k);
+    bool inside = true;
+    std::size_t j = k;
+    do {
+      seen[j] = 1;
+      inside = inside && range_of(j) == t0;
+      j = static_cast<std::size_t>(order[j]);
+    } while (j != k);
+    starts[inside ? t0 : T].push_back(k);
   }
-  for (std::size_t k = n; k < id.size(); ++k) id_out[k] = id[k];
-  id.swap(id_out);
+  auto cycle = [&](std::size_t k0) {
+    double first[kMax];
+    for (std::size_t a = 0; a < na; ++a) first[a] = arr[a][k0];
+    const std::int64_t first_id = ids[k0];
+    std::size_t k = k0;
+    for (;;) {
+      const auto src = static_cast<std::size_t>(order[k]);
+      if (src == k0) break;
+      for (std::size_t a = 0; a < na; ++a) arr[a][k] = arr[a][src];
+      ids[k] = ids[src];
+      k = src;
+    }
+    for (std::size_t a = 0; a < na; ++a) arr[a][k] = first[a];
+    ids[k] = first_id;
+  };
+  for_each_thread(T, [&](std::size_t t) {
+    for (const std::size_t k0 : starts[t]) cycle(k0);
+  });
+  for (const std::size_t k0 : starts[T]) cycle(k0);
   for (std::size_t k = 0; k < n; ++k) slot_of_id[static_cast<std::size_t>(id[k])] = static_cast<std::int32_t>(k);
   refresh_records(parts);
 }

@@ -60,17 +60,9 @@ struct ParticleStore {
   // update_parts), and no line moves between the cores afterwards. Empty (or not
   // matching): an even split. The result is the same either way.
   void refresh_records(const std::vector<std::size_t>& parts = {});  // rec of every slot, ghost included, from the arrays
-  // Applies `order` (new slot k takes old slot order[k]) to every per-particle array.
-  // With `spare` on one thread, the arrays go one after the other through that one
-  // buffer, which keeps the last array's old contents for the next call: no allocation
-  // (the copies' allocation and zero fill were 60% of a re-sort's permutation on one
-  // thread). Without, or on several threads, each thread copies its range into fresh
-  // arrays. The result is the same.
-  struct Spare {
-    avec<double> d;
-    std::vector<std::int64_t> id;
-  };
-  void permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts = {}, Spare* spare = nullptr);
+  // Applies `order` (new slot k takes old slot order[k]) to every per-particle array, in
+  // place (no array is allocated).
+  void permute(const std::vector<std::int32_t>& order, const std::vector<std::size_t>& parts = {});
 };
 
 }  // namespace dempack

@@ -596,9 +596,12 @@ TEST(Neighbor, MortonOrderIsTheSameFromAnyStorageOrder) {
   EXPECT_EQ(ids_of(t, morton_order(t, p)), near);
 }
 
-// On one thread a permutation through the spare buffer (the engine's re-sort) moves
-// every array as the plain one does, and the buffer serves again.
-TEST(Neighbor, PermuteThroughTheSpareBufferEqualsThePlainOne) {
+// The in-place permutation (cycle by cycle, each thread the cycles inside its range,
+// then the ones that cross) moves every array as a plain copy new[k] = old[order[k]]
+// does: on one and two threads, with an even split and a skewed one, for a scrambled
+// order (cycles across the ranges), a nearly sorted one (short local cycles) and the
+// identity.
+TEST(Neighbor, PermuteInPlaceEqualsTheCopy) {
   ParticleStore base = dense_store();
   for (std::size_t i = 0; i < base.n; ++i) {
     base.theta[i] = 0.01 * static_cast<double>(i);
@@ -606,24 +609,44 @@ TEST(Neighbor, PermuteThroughTheSpareBufferEqualsThePlainOne) {
     base.wall_delta[i % 4][i] = 1e-8 * static_cast<double>(i + 1);
   }
   base.refresh_records();
+  const std::size_t n = base.n;
   SplitMix64 g(23);
-  ParticleStore::Spare spare;
-  ParticleStore a = base, b = base;
-  tbb::task_arena one(1);
-  for (int round = 0; round < 2; ++round) {
-    std::vector<std::int32_t> order = identity(base.n);
-    for (std::size_t k = base.n - 1; k > 0; --k) std::swap(order[k], order[g.next() % (k + 1)]);
-    a.permute(order);
-    one.execute([&] { b.permute(order, {}, &spare); });
-    ASSERT_EQ(b.id, a.id);
-    ASSERT_EQ(b.slot_of_id, a.slot_of_id);
-    for (auto v : {&ParticleStore::x, &ParticleStore::y, &ParticleStore::vx, &ParticleStore::vy, &ParticleStore::theta,
-                   &ParticleStore::omega, &ParticleStore::r, &ParticleStore::m, &ParticleStore::inv_m, &ParticleStore::inv_I,
-                   &ParticleStore::x_ref, &ParticleStore::y_ref, &ParticleStore::rec})
-      ASSERT_EQ(b.*v, a.*v);
-    for (std::size_t w = 0; w < 4; ++w) ASSERT_EQ(b.wall_delta[w], a.wall_delta[w]);
-    ASSERT_EQ(spare.d.size(), base.n + 1) << "the spare keeps the last array's old contents";
-  }
+  std::vector<std::vector<std::int32_t>> orders;
+  orders.push_back(identity(n));
+  std::vector<std::int32_t> scrambled = identity(n);
+  for (std::size_t k = n - 1; k > 0; --k) std::swap(scrambled[k], scrambled[g.next() % (k + 1)]);
+  orders.push_back(scrambled);
+  std::vector<std::int32_t> near = identity(n);
+  for (std::size_t k = 0; k + 3 < n; k += 5) std::swap(near[k], near[k + 1 + g.next() % 3]);
+  std::swap(near[1], near[n - 2]);  // one cycle across the ranges
+  orders.push_back(near);
+  for (const auto& order : orders)
+    for (const int threads : {1, 2})
+      for (const bool skewed : {false, true}) {
+        SCOPED_TRACE(std::to_string(threads) + " thread(s), " + (skewed ? "skewed" : "even") + " split");
+        ParticleStore ref = base;
+        for (auto v : {&ParticleStore::x, &ParticleStore::y, &ParticleStore::vx, &ParticleStore::vy, &ParticleStore::theta,
+                       &ParticleStore::omega, &ParticleStore::r, &ParticleStore::m, &ParticleStore::inv_m, &ParticleStore::inv_I,
+                       &ParticleStore::x_ref, &ParticleStore::y_ref})
+          for (std::size_t k = 0; k < n; ++k) (ref.*v)[k] = (base.*v)[static_cast<std::size_t>(order[k])];
+        for (std::size_t w = 0; w < 4; ++w)
+          for (std::size_t k = 0; k < n; ++k) ref.wall_delta[w][k] = base.wall_delta[w][static_cast<std::size_t>(order[k])];
+        for (std::size_t k = 0; k < n; ++k) ref.id[k] = base.id[static_cast<std::size_t>(order[k])];
+        for (std::size_t k = 0; k < n; ++k) ref.slot_of_id[static_cast<std::size_t>(ref.id[k])] = static_cast<std::int32_t>(k);
+        ref.refresh_records();
+        ParticleStore got = base;
+        std::vector<std::size_t> parts;
+        if (threads == 2) parts = {0, skewed ? n / 5 : n / 2, n};
+        tbb::task_arena arena(threads);
+        arena.execute([&] { got.permute(order, parts); });
+        ASSERT_EQ(got.id, ref.id);
+        ASSERT_EQ(got.slot_of_id, ref.slot_of_id);
+        for (auto v : {&ParticleStore::x, &ParticleStore::y, &ParticleStore::vx, &ParticleStore::vy, &ParticleStore::theta,
+                       &ParticleStore::omega, &ParticleStore::r, &ParticleStore::m, &ParticleStore::inv_m, &ParticleStore::inv_I,
+                       &ParticleStore::x_ref, &ParticleStore::y_ref, &ParticleStore::rec})
+          ASSERT_EQ(got.*v, ref.*v);
+        for (std::size_t w = 0; w < 4; ++w) ASSERT_EQ(got.wall_delta[w], ref.wall_delta[w]);
+      }
 }
 
 TEST(Neighbor, MortonOrderBreaksTiesById) {
