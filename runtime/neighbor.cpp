@@ -1,6 +1,7 @@
 #include "runtime/neighbor.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -664,36 +665,54 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
     if (!(q > 0)) return 0;
     return q >= nmax ? nmax - 1 : static_cast<int>(q);
   };
-  std::vector<std::pair<std::uint64_t, std::int32_t>> keyed(s.n);
-  for (std::size_t i = 0; i < s.n; ++i) {
-    const std::uint64_t key = morton_key(cell(s.x[i], nx), cell(s.y[i], ny));
-    keyed[i] = {(key << 32) | static_cast<std::uint64_t>(s.id[i]), static_cast<std::int32_t>(i)};
+  // Each particle's key packs (cell's Morton key, id, slot) into 64 bits, most
+  // significant first: ids are unique, so the order of the keys is the order by (Morton
+  // key, id) and the slot below them is carried along. Between two re-sorts the storage
+  // stays sorted in a settled bed (one check finds it so), but while the bed falls the
+  // keys move en masse: an insertion sort gave up for std::sort at 55 of 62 re-sorts of
+  // a 6 ms paper-mono-soft run, and keeping the increasing run set 45% of the keys
+  // aside. So the keys are sorted by radix, 8 bits a pass over the Morton key's and the
+  // id's bits only (4 passes on the paper's beds), passes whose digit is the same for
+  // every key skipped.
+  const std::size_t n = s.n;
+  std::vector<std::uint64_t> key(n);
+  std::uint32_t mmax = 0;
+  std::int64_t idmax = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::uint32_t m = morton_key(cell(s.x[i], nx), cell(s.y[i], ny));
+    mmax = std::max(mmax, m);
+    idmax = std::max(idmax, s.id[i]);
+    key[i] = m;
   }
-  // Keys are unique (id in the low half), so the order is total and any correct sort
-  // gives the same permutation. Between two re-sorts the particles move by less than the
-  // skin, so the storage (the last sort's order) is nearly sorted by the new keys; but
-  // a few particles cross a coarse level of the Z-curve and their keys jump far, which
-  // made an insertion sort give up (and std::sort take over) at 55 of 62 re-sorts of a
-  // 6 ms paper-mono-soft run. So one pass keeps, in place, every key above the last kept
-  // one and below its successor (an increasing run of nearly all keys), sets the others
-  // aside, sorts those few and merges them back.
-  {
-    std::vector<std::pair<std::uint64_t, std::int32_t>> aside;
-    std::size_t w = 0;
-    const std::size_t m = keyed.size();
-    for (std::size_t k = 0; k < m; ++k) {
-      const auto v = keyed[k];
-      const bool up = w == 0 || v.first > keyed[w - 1].first;
-      const bool below_next = k + 1 == m || v.first < keyed[k + 1].first;
-      if (up && below_next) keyed[w++] = v;  // w <= k: keyed[k + 1] is still unread
-      else aside.push_back(v);
+  const auto slot_bits = static_cast<unsigned>(std::bit_width(n > 0 ? n - 1 : 0));
+  const auto id_bits = static_cast<unsigned>(std::bit_width(static_cast<std::uint64_t>(idmax)));
+  const auto m_bits = static_cast<unsigned>(std::bit_width(mmax));
+  std::vector<std::int32_t> order(n);
+  if (slot_bits + id_bits + m_bits > 64) {  // beyond the paper's scales: a comparison sort
+    std::vector<std::pair<std::pair<std::uint64_t, std::int64_t>, std::int32_t>> keyed(n);
+    for (std::size_t i = 0; i < n; ++i) keyed[i] = {{key[i], s.id[i]}, static_cast<std::int32_t>(i)};
+    std::sort(keyed.begin(), keyed.end());
+    for (std::size_t k = 0; k < n; ++k) order[k] = keyed[k].second;
+    return order;
+  }
+  bool sorted = true;
+  for (std::size_t i = 0; i < n; ++i) {
+    key[i] = (key[i] << (id_bits + slot_bits)) | (static_cast<std::uint64_t>(s.id[i]) << slot_bits) | i;
+    sorted = sorted && (i == 0 || key[i - 1] < key[i]);
+  }
+  if (!sorted) {
+    std::vector<std::uint64_t> tmp(n);
+    for (unsigned lo = slot_bits; lo < slot_bits + id_bits + m_bits; lo += 8) {
+      std::size_t count[257] = {};
+      for (std::size_t i = 0; i < n; ++i) ++count[((key[i] >> lo) & 0xFF) + 1];
+      if (std::find(count + 1, count + 257, n) != count + 257) continue;  // one digit for all keys
+      for (int d = 0; d < 256; ++d) count[d + 1] += count[d];
+      for (std::size_t i = 0; i < n; ++i) tmp[count[(key[i] >> lo) & 0xFF]++] = key[i];
+      key.swap(tmp);
     }
-    std::sort(aside.begin(), aside.end());
-    std::copy(aside.begin(), aside.end(), keyed.begin() + static_cast<std::ptrdiff_t>(w));
-    std::inplace_merge(keyed.begin(), keyed.begin() + static_cast<std::ptrdiff_t>(w), keyed.end());
   }
-  std::vector<std::int32_t> order(s.n);
-  for (std::size_t k = 0; k < s.n; ++k) order[k] = keyed[k].second;
+  const std::uint64_t slot_mask = slot_bits ? (std::uint64_t{1} << slot_bits) - 1 : 0;
+  for (std::size_t k = 0; k < n; ++k) order[k] = static_cast<std::int32_t>(key[k] & slot_mask);
   return order;
 }
 
