@@ -596,6 +596,21 @@ TEST(Neighbor, MortonOrderIsTheSameFromAnyStorageOrder) {
   EXPECT_EQ(ids_of(t, morton_order(t, p)), near);
 }
 
+// Ids too wide for the radix sort's 64-bit keys (Morton key, id and slot together) take
+// the comparison sort, which gives the same order: only the ids' order matters.
+TEST(Neighbor, MortonOrderOfWideIdsIsThatOfTheirOrder) {
+  ParticleStore s = dense_store();
+  const ListPolicy p = policy_for(s, false, 0.5 * kUm);
+  std::vector<std::int32_t> shuffle = identity(s.n);
+  SplitMix64 g(31);
+  for (std::size_t k = s.n - 1; k > 0; --k) std::swap(shuffle[k], shuffle[g.next() % (k + 1)]);
+  s.permute(shuffle);
+  const auto narrow = morton_order(s, p);
+  ParticleStore w = s;
+  for (std::size_t k = 0; k < w.n; ++k) w.id[k] = (w.id[k] << 40) + 7;  // the same order, 53-bit ids
+  EXPECT_EQ(morton_order(w, p), narrow);
+}
+
 // The in-place permutation (cycle by cycle, each thread the cycles inside its range,
 // then the ones that cross) moves every array as a plain copy new[k] = old[order[k]]
 // does: on one and two threads, with an even split and a skewed one, for a scrambled
