@@ -10,6 +10,8 @@
 #include <algorithm>
 #include <cstdint>
 #include <iterator>
+#include <stdexcept>
+#include <string>
 
 namespace dempack {
 
@@ -69,7 +71,8 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
   // one thread), and each step of a cycle moves a slot's values in every array at once,
   // so the walk's dependent loads of `order` are shared by all of them. A cycle within
   // one thread's range of `parts` is moved by that thread (it then writes the slots it
-  // advances, as the steps' phases do), the few that cross ranges afterwards by this one.
+  // advances, as the steps' phases do); those that cross ranges (few, but they can be long:
+  // 214 in the 62 re-sorts of a 6 ms two-thread paper-mono-soft run) afterwards by this one.
   avec<double>* doubles[] = {&x,  &y,  &vx,    &vy,    &theta, &omega, &fx,           &fy,           &tq,           &r,
                              &m,  &inv_m, &inv_I, &x_ref, &y_ref, &wall_delta[0], &wall_delta[1], &wall_delta[2], &wall_delta[3]};
   constexpr std::size_t kMax = std::size(doubles);
@@ -78,6 +81,7 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
   for (auto* v : doubles)
     if (!v->empty()) arr[na++] = v->data();  // fx, fy, tq may be unused (empty)
   std::int64_t* ids = id.data();
+  if (order.size() != n) throw std::invalid_argument("ParticleStore::permute: the order has " + std::to_string(order.size()) + " slots for " + std::to_string(n) + " particles");
   const std::size_t T = arena_threads();
   const auto ranges = thread_ranges(parts, n, T);
   auto range_of = [&](std::size_t k) {
@@ -92,8 +96,12 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
     if (seen[k] || static_cast<std::size_t>(order[k]) == k) continue;
     const std::size_t t0 = range_of(k);
     bool inside = true;
-    std::size_t j = k;
+    std::size_t j = k, len = 0;
     do {
+      // A walk longer than n, or off the slots, means `order` is no permutation (a
+      // repeated slot): refused rather than walked forever.
+      if (++len > n || static_cast<std::size_t>(order[j]) >= n)
+        throw std::invalid_argument("ParticleStore::permute: the order is not a permutation of the slots");
       seen[j] = 1;
       inside = inside && range_of(j) == t0;
       j = static_cast<std::size_t>(order[j]);

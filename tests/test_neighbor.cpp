@@ -662,6 +662,16 @@ TEST(Neighbor, PermuteInPlaceEqualsTheCopy) {
           ASSERT_EQ(got.*v, ref.*v);
         for (std::size_t w = 0; w < 4; ++w) ASSERT_EQ(got.wall_delta[w], ref.wall_delta[w]);
       }
+  // An order that is no permutation (a repeated slot, a slot out of range, a wrong
+  // length) is refused, not walked forever.
+  ParticleStore bad = base;
+  std::vector<std::int32_t> dup = near;
+  dup[3] = dup[4];
+  EXPECT_THROW(bad.permute(dup), std::invalid_argument);
+  std::vector<std::int32_t> off = near;
+  off[5] = static_cast<std::int32_t>(n);
+  EXPECT_THROW(bad.permute(off), std::invalid_argument);
+  EXPECT_THROW(bad.permute(std::vector<std::int32_t>(n - 1, 0)), std::invalid_argument);
 }
 
 TEST(Neighbor, MortonOrderBreaksTiesById) {
