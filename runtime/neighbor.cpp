@@ -45,11 +45,13 @@ struct ClassGrid {
   bool clip = false;  // clip each searched row to the reach circle (see make_search)
   int nx = 1, ny = 1;
   std::vector<std::int32_t> cell_start;  // nx*ny + 1
-  std::vector<std::int32_t> items;       // slots, grouped by cell, ascending slot in a cell
-  std::vector<double> ix, iy, ir;        // positions and radii of `items`, contiguous per cell
-  // (id, slot) of `items` as the candidate buffer stores them (std::pair<int32, int32>:
-  // the id in the low half), so that a listed candidate is copied whole (ids are below
-  // 2^31: see rebuild_neighbors).
+  std::vector<std::int32_t> fill;        // build scratch: each cell's next free item
+  std::vector<std::int32_t> items;       // build scratch: the slots, grouped by cell, ascending slot in a cell
+  // The items (the class's particles, grouped by cell, ascending slot in a cell): their
+  // positions and radii, contiguous per cell, and their (id, slot) as the candidate
+  // buffer stores them (std::pair<int32, int32>: the id in the low half), so that a
+  // listed candidate is copied whole (ids are below 2^31: see rebuild_neighbors).
+  std::vector<double> ix, iy, ir;
   std::vector<std::uint64_t> ikey;
 };
 
@@ -62,13 +64,8 @@ struct Search {
   int nclasses = 1;
   double rmin = 0;
   std::vector<ClassGrid> grids;
+  std::vector<std::int32_t> cls, cell_of;  // per particle: its class and cell (build scratch)
 };
-
-inline int class_of(double r, double rmin, int ncl) {
-  if (!(r > rmin)) return 0;
-  const int k = static_cast<int>(std::floor(std::log2(r / rmin)));
-  return std::min(ncl - 1, std::max(0, k));
-}
 
 // The smallest and largest radius, and (`box`) the bounding box of the finite
 // positions, over v[0, n). Eight independent lanes: as one chain of dependent min and
@@ -128,57 +125,72 @@ Range ranges(const ParticleStore& s, bool box) {
   return out;
 }
 
-Search make_search(const ParticleStore& s, const ListPolicy& p) {
-  Search se;
+// Builds the search grids into `se`, reusing its buffers' capacity. Every pass is a
+// loop without a dependence between particles, except the two over the cells' counts.
+// Which class and which cell a particle is binned in never changes the list: the scan
+// tests every candidate's distance, and each class's reach uses that class's largest
+// radius.
+void make_search(const ParticleStore& s, const ListPolicy& p, Search& se) {
   const std::size_t n = s.n;
-  double rmin = 0, rmax = 0;
-  double mx0 = 0, mx1 = 0, my0 = 0, my1 = 0;
-  bool one_class = true;
-  {
-    const Range rg = ranges(s, false);
-    rmin = rg.rmin;
-    rmax = rg.rmax;
-  }
+  // One pass for the radii's range and the finite positions' bounding box; every class
+  // grid covers that box (the classes are mixed throughout a bed).
+  const Range rg = ranges(s, true);
+  const double rmin = rg.rmin, rmax = rg.rmax;
   se.rmin = rmin;
   se.nclasses = rmin > 0 ? std::min(kMaxClasses, 1 + static_cast<int>(std::floor(std::log2(rmax / rmin)))) : 1;
-  one_class = se.nclasses == 1;
-  if (one_class) {
-    // One class (monosized, or radii within 2x): its box is the lanes' box.
-    const Range rg = ranges(s, true);
-    mx0 = rg.x0;
-    mx1 = rg.x1;
-    my0 = rg.y0;
-    my1 = rg.y1;
-  }
-  se.grids.resize(static_cast<std::size_t>(se.nclasses));
-  std::vector<std::int32_t> cls(n, 0);
-  std::vector<double> bx0(se.grids.size(), 1e300), by0(se.grids.size(), 1e300), bx1(se.grids.size(), -1e300),
-      by1(se.grids.size(), -1e300);
-  if (one_class) {
+  const auto ncl = static_cast<std::size_t>(se.nclasses);
+  se.grids.resize(ncl);
+  auto& cls = se.cls;
+  auto& cell_of = se.cell_of;
+  cls.resize(n);
+  cell_of.resize(n);
+  const double* const r = s.r.data();
+  std::int32_t* const cl = cls.data();
+  if (ncl == 1) {
     se.grids[0].rmax = rmax;
-    bx0[0] = mx0;
-    bx1[0] = mx1;
-    by0[0] = my0;
-    by1[0] = my1;
+    std::fill(cls.begin(), cls.end(), 0);
   } else {
-    for (std::size_t i = 0; i < n; ++i) {
-      const int k = class_of(s.r[i], rmin, se.nclasses);
-      cls[i] = k;
-      auto& g = se.grids[static_cast<std::size_t>(k)];
-      g.rmax = std::max(g.rmax, s.r[i]);
-      const auto kk = static_cast<std::size_t>(k);
-      // Bounding box of the finite positions (non-finite ones are caught by the engine's guard).
-      if (std::isfinite(s.x[i]) && std::isfinite(s.y[i])) {
-        bx0[kk] = std::min(bx0[kk], s.x[i]);
-        bx1[kk] = std::max(bx1[kk], s.x[i]);
-        by0[kk] = std::min(by0[kk], s.y[i]);
-        by1[kk] = std::max(by1[kk], s.y[i]);
+    // Class k holds radii in [2^k, 2^(k+1)) rmin, the last one all above: the binary
+    // exponent of R / rmin (exact, no logarithm), then each class's largest radius by
+    // lanes (max is exact, so their order does not matter).
+    const double inv = 1.0 / rmin;
+    const auto top = static_cast<std::int32_t>(ncl - 1);
+    double hi[kMaxClasses] = {};
+    std::size_t i = 0;
+#if defined(__AVX512F__)
+    __m512d vhi[kMaxClasses];
+    for (std::size_t k = 0; k < ncl; ++k) vhi[k] = _mm512_setzero_pd();
+    const __m512d vinv = _mm512_set1_pd(inv), vtop = _mm512_set1_pd(static_cast<double>(top));
+    for (; i + 8 <= n; i += 8) {
+      const __m512d rv = _mm512_loadu_pd(r + i);
+      // floor(log2(q)) for q >= 1 (the exponent, exact), clamped to [0, top]
+      const __m512d e = _mm512_min_pd(_mm512_max_pd(_mm512_getexp_pd(_mm512_mul_pd(rv, vinv)), _mm512_setzero_pd()), vtop);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(cl + i), _mm512_cvttpd_epi32(e));
+      for (std::size_t k = 0; k < ncl; ++k) {
+        const __mmask8 m = _mm512_cmp_pd_mask(e, _mm512_set1_pd(static_cast<double>(k)), _CMP_EQ_OQ);
+        vhi[k] = _mm512_mask_max_pd(vhi[k], m, vhi[k], rv);
       }
     }
+    for (std::size_t k = 0; k < ncl; ++k) {
+      alignas(64) double lanes[8];
+      _mm512_store_pd(lanes, vhi[k]);
+      for (double v : lanes) hi[k] = std::max(hi[k], v);
+    }
+#endif
+    for (; i < n; ++i) {
+      const double q = r[i] * inv;
+      const int e = q >= 1.0 ? std::ilogb(q) : 0;
+      const std::int32_t k = std::min(top, static_cast<std::int32_t>(e));
+      cl[i] = k;
+      hi[k] = std::max(hi[k], r[i]);
+    }
+    for (std::size_t k = 0; k < ncl; ++k) se.grids[k].rmax = hi[k];
   }
-  for (std::size_t k = 0; k < se.grids.size(); ++k) {
+  const bool empty = !(rg.x0 <= rg.x1) || !(rg.y0 <= rg.y1);
+  for (std::size_t k = 0; k < ncl; ++k) {
     auto& g = se.grids[k];
-    if (g.rmax == 0 || bx0[k] > bx1[k]) {
+    if (g.rmax == 0 || empty) {
+      g.nx = g.ny = 1;
       g.cell_start.assign(2, 0);
       continue;
     }
@@ -189,39 +201,55 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
     // cut and each row is clipped to the circle (docs/performance.md).
     g.clip = p.attraction;
     g.c = (g.clip ? 0.5 : 1.0) * pair_cut(p, 2.0 * g.rmax);
-    g.x0 = bx0[k];
-    g.y0 = by0[k];
-    const double span = std::max(bx1[k] - bx0[k], by1[k] - by0[k]);
+    g.x0 = rg.x0;
+    g.y0 = rg.y0;
     // Never more cells than about 4 per particle of the whole store (guards against a stray particle).
     const double max_cells = 4.0 * static_cast<double>(n) + 16.0;
-    while (((bx1[k] - bx0[k]) / g.c + 1) * ((by1[k] - by0[k]) / g.c + 1) > max_cells) g.c *= 2;
-    (void)span;
+    while (((rg.x1 - rg.x0) / g.c + 1) * ((rg.y1 - rg.y0) / g.c + 1) > max_cells) g.c *= 2;
     g.inv_c = 1.0 / g.c;
-    g.nx = static_cast<int>((bx1[k] - bx0[k]) * g.inv_c) + 1;
-    g.ny = static_cast<int>((by1[k] - by0[k]) * g.inv_c) + 1;
+    g.nx = static_cast<int>((rg.x1 - rg.x0) * g.inv_c) + 1;
+    g.ny = static_cast<int>((rg.y1 - rg.y0) * g.inv_c) + 1;
     g.cell_start.assign(static_cast<std::size_t>(g.nx) * static_cast<std::size_t>(g.ny) + 1, 0);
   }
-  std::vector<std::int32_t> cell_of(n, -1);
-  for (std::size_t i = 0; i < n; ++i) {
-    auto& g = se.grids[static_cast<std::size_t>(cls[i])];
-    if (!std::isfinite(s.x[i]) || !std::isfinite(s.y[i])) continue;
-    const int cx = std::min(g.nx - 1, static_cast<int>((s.x[i] - g.x0) * g.inv_c));
-    const int cy = std::min(g.ny - 1, static_cast<int>((s.y[i] - g.y0) * g.inv_c));
-    cell_of[i] = cy * g.nx + cx;
-    ++g.cell_start[static_cast<std::size_t>(cell_of[i]) + 1];
+  // Each particle's cell in its class's grid (-1: a non-finite position, which the
+  // engine's guard reports), then the cells' counts.
+  {
+    const double *x = s.x.data(), *y = s.y.data();
+    std::int32_t* const co = cell_of.data();
+    if (ncl == 1) {
+      const ClassGrid& g = se.grids[0];
+      const double x0 = g.x0, y0 = g.y0, ic = g.inv_c;
+      const int nxm = g.nx - 1, nym = g.ny - 1, nx = g.nx;
+      for (std::size_t i = 0; i < n; ++i) {
+        const bool ok = std::isfinite(x[i]) && std::isfinite(y[i]);
+        const double fx = ok ? (x[i] - x0) * ic : 0.0, fy = ok ? (y[i] - y0) * ic : 0.0;
+        const int cx = std::min(nxm, static_cast<int>(fx)), cy = std::min(nym, static_cast<int>(fy));
+        co[i] = ok ? cy * nx + cx : -1;
+      }
+    } else {
+      for (std::size_t i = 0; i < n; ++i) {
+        const ClassGrid& g = se.grids[static_cast<std::size_t>(cl[i])];
+        const bool ok = std::isfinite(x[i]) && std::isfinite(y[i]);
+        const double fx = ok ? (x[i] - g.x0) * g.inv_c : 0.0, fy = ok ? (y[i] - g.y0) * g.inv_c : 0.0;
+        const int cx = std::min(g.nx - 1, static_cast<int>(fx)), cy = std::min(g.ny - 1, static_cast<int>(fy));
+        co[i] = ok ? cy * g.nx + cx : -1;
+      }
+    }
+    for (std::size_t i = 0; i < n; ++i)
+      if (co[i] >= 0) ++se.grids[static_cast<std::size_t>(cl[i])].cell_start[static_cast<std::size_t>(co[i]) + 1];
   }
   for (auto& g : se.grids) {
     std::partial_sum(g.cell_start.begin(), g.cell_start.end(), g.cell_start.begin());
+    // The cells' fill positions, for the scatter of the slots into their cells.
+    g.fill.assign(g.cell_start.begin(), g.cell_start.end() - 1);
     g.items.resize(static_cast<std::size_t>(g.cell_start.back()));
   }
-  std::vector<std::vector<std::int32_t>> fill(se.grids.size());
-  for (std::size_t k = 0; k < se.grids.size(); ++k)
-    fill[k].assign(se.grids[k].cell_start.begin(), se.grids[k].cell_start.end() - 1);
   for (std::size_t i = 0; i < n; ++i) {
     if (cell_of[i] < 0) continue;
-    const auto k = static_cast<std::size_t>(cls[i]);
-    se.grids[k].items[static_cast<std::size_t>(fill[k][static_cast<std::size_t>(cell_of[i])]++)] = static_cast<std::int32_t>(i);
+    auto& g = se.grids[static_cast<std::size_t>(cls[i])];
+    g.items[static_cast<std::size_t>(g.fill[static_cast<std::size_t>(cell_of[i])]++)] = static_cast<std::int32_t>(i);
   }
+  // The items' positions, radii and keys, contiguous per cell (read in the items' order).
   for (auto& g : se.grids) {
     const std::size_t m = g.items.size();
     g.ix.resize(m);
@@ -235,10 +263,14 @@ Search make_search(const ParticleStore& s, const ListPolicy& p) {
       g.ir[k] = s.r[j];
       g.ikey[k] = candidate_key(static_cast<std::int32_t>(s.id[j]), g.items[k]);
     }
-    std::vector<std::int32_t>().swap(g.items);  // the keys hold the slots
   }
-  return se;
 }
+
+}  // namespace
+
+struct SearchGrids : Search {};
+
+namespace {
 
 // Appends (partner id, slot) of every listed partner j != i, from every class within i's
 // reach of that class. The test runs on the grid's contiguous copies with a branchless
@@ -779,12 +811,17 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       share[t] = std::max(share[t - 1], std::min(nblocks, (cuts[t] + kBlock / 2) / kBlock));
   }
   auto per_thread = [&](auto&& body) { for_each_thread(T, body); };
+  std::vector<std::size_t> cshare(T + 1);
+  for (std::size_t t = 0; t <= T; ++t) cshare[t] = nblocks * t / T;
   // Several threads fill the partner-owned entries by rank (below), one thread by a visit.
   const bool rank_inc = T > 1;
   // One search grid per thread, each built by the thread that reads it: the grid is
   // read at scattered places, and each line of a grid that the other core wrote is a
   // remote fetch.
-  std::vector<Search> grids(T);
+  auto& grids = scratch.searches;
+  if (grids.size() != T) grids.resize(T);
+  for (auto& g : grids)
+    if (!g) g = std::make_shared<SearchGrids>();
   // Ids and slots below 2^16: the sort's 32-bit keys hold both (sort_in_registers16).
   const bool keys16 = !p.sort_keys64 && n <= (std::size_t{1} << 16);
   using BlockOut = NeighborScratch::Block;
@@ -794,8 +831,9 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // Candidates per particle, sorted by partner id, and per block the totals that place
   // the block in the lists.
   per_thread([&](std::size_t t) {
-   const Search& se = grids[t] = make_search(s, p);
-   for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
+   make_search(s, p, *grids[t]);
+   const Search& se = *grids[t];
+   for (std::size_t b = cshare[t]; b < cshare[t + 1]; ++b) {
     BlockOut& out = blocks[b];
     const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);
     out.offs.resize(i1 - i0);

@@ -45,6 +45,7 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "kernels/simd.hpp"
@@ -116,8 +117,10 @@ std::uint32_t morton_key(int cx, int cy);
 // Storage order sorted by (Morton key of the particle's cell, id): order[k] = old slot.
 std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy& p);
 
-// Buffers reused across rebuilds (the carried history, per-block candidates), so that a
-// rebuild allocates nothing once sizes have settled.
+struct SearchGrids;  // runtime/neighbor.cpp: one thread's cell grids
+
+// Buffers reused across rebuilds (the carried history, per-block candidates, the
+// threads' search grids), so that a rebuild allocates nothing once sizes have settled.
 struct NeighborScratch {
   // The previous list's pair arrays (swapped out at each rebuild).
   std::vector<std::int32_t> old_pair_start;
@@ -135,6 +138,7 @@ struct NeighborScratch {
   std::vector<Block> blocks;
   std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
   std::vector<std::int32_t> pos;
+  std::vector<std::shared_ptr<SearchGrids>> searches;  // one per thread, each built and read by its thread
   // Per-thread ranges of slots, one per thread of the calling arena (t's range is
   // [parts[t], parts[t + 1])): the engine's step partition (Simulation::update_parts).
   // Each phase of the build then gives thread t the particles of its range, so the

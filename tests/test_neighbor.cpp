@@ -368,6 +368,53 @@ TEST(Neighbor, ParticlesOutsideTheBoxAndTinyBoxes) {
   }
 }
 
+// The size classes (radii within 2x of each other share a grid) are found in blocks of 8
+// slots and a scalar tail, and each class's reach is that of its largest radius. Here
+// each class's largest disk (1.95, 3.9, 7 um; the classes are [1, 2), [2, 4), [4, 8) um)
+// sits, in turn, in the first slots and in the tail (35 slots: 4 blocks of 8 and 3 left),
+// ringed by 8 disks of 1 um just inside the pair's list cut; the classes' other members
+// (1, 2 and 4 um) are far away. Scanned with a smaller largest radius, a class hides its
+// big disk from some of the ring (which ones depends on the cells).
+TEST(Neighbor, EveryClassesLargestDiskIsFoundAtHeadAndTail) {
+  for (const bool at_head : {true, false})
+    for (const bool attraction : {false, true}) {
+      const std::size_t n = 35;
+      ParticleStore s;
+      s.resize(n);
+      const double big[3] = {1.95, 3.9, 7.0};
+      std::vector<std::size_t> slots(n);
+      std::iota(slots.begin(), slots.end(), std::size_t{0});
+      if (!at_head) std::rotate(slots.begin(), slots.end() - 3, slots.end());  // the big disks last
+      std::size_t next = 0;
+      auto put = [&](double x, double y, double r) {
+        const std::size_t i = slots[next++];
+        s.x[i] = x * kUm;
+        s.y[i] = y * kUm;
+        s.r[i] = r * kUm;
+        s.m[i] = s.inv_m[i] = s.inv_I[i] = 1.0;
+      };
+      for (int c = 0; c < 3; ++c) put(50.0 + 100.0 * c, 60.0, big[c]);
+      for (int c = 0; c < 3; ++c) {
+        const double d = (attraction ? 3.0 : 1.0) * (1.0 + big[c]) * (1.0 - 1e-9);
+        for (int k = 0; k < 8; ++k) {
+          const double a = 2.0 * std::numbers::pi * (k + 0.3 * c + 0.1) / 8.0;
+          put(50.0 + 100.0 * c + d * std::cos(a), 60.0 + d * std::sin(a), 1.0);
+        }
+      }
+      // The classes' other members, far from the rings: 2 um and 4 um disks, and 1 um ones.
+      for (int k = 0; k < 2; ++k) put(20.0 + 40.0 * k, 180.0, 2.0);
+      for (int k = 0; k < 2; ++k) put(120.0 + 40.0 * k, 180.0, 4.0);
+      for (int k = 0; next < n; ++k) put(220.0 + 40.0 * k, 180.0, 1.0);
+      const ListPolicy p = policy_for(s, attraction, 0.0, 400 * kUm, 250 * kUm);
+      NeighborList l;
+      rebuild_neighbors(s, l, p, false);
+      const auto ref = reference_neighbors(s, p, 0.0);
+      ASSERT_EQ(total(ref), 48u) << "the set-up lists the 24 ring pairs and no other";
+      expect_list_equals(s, l, ref, std::string(at_head ? "largest disks first" : "largest disks last") +
+                                        (attraction ? ", attraction" : ""));
+    }
+}
+
 TEST(Neighbor, ListStaysValidWhileMovesAreBelowHalfSkin) {
   const double skin = 1.0 * kUm;
   for (const bool attraction : {true, false}) {
