@@ -811,8 +811,23 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       share[t] = std::max(share[t - 1], std::min(nblocks, (cuts[t] + kBlock / 2) / kBlock));
   }
   auto per_thread = [&](auto&& body) { for_each_thread(T, body); };
-  std::vector<std::size_t> cshare(T + 1);
-  for (std::size_t t = 0; t <= T; ++t) cshare[t] = nblocks * t / T;
+  // The candidate pass has its own split of the blocks: its cost goes by the particles
+  // and their candidates, not by the pairs and particles that the step partition
+  // balances (while the bed falls, the thread with the dilute top had 60% of the disks).
+  // Each thread's share follows its measured time per block in the previous builds
+  // (both the region's density and the vCPU's speed), from an even split.
+  auto& frac = scratch.cand_frac;  // thread t's share of the blocks
+  if (frac.size() != T) frac.assign(T, 1.0 / static_cast<double>(T));
+  std::vector<std::size_t> cshare(T + 1, nblocks);
+  cshare[0] = 0;
+  {
+    double acc = 0;
+    for (std::size_t t = 1; t < T; ++t) {
+      acc += frac[t - 1];
+      cshare[t] = std::max(cshare[t - 1], std::min(nblocks, static_cast<std::size_t>(std::llround(acc * static_cast<double>(nblocks)))));
+    }
+  }
+  std::vector<double> cand_s(T, 0.0);
   // Several threads fill the partner-owned entries by rank (below), one thread by a visit.
   const bool rank_inc = T > 1;
   // One search grid per thread, each built by the thread that reads it: the grid is
@@ -831,6 +846,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // Candidates per particle, sorted by partner id, and per block the totals that place
   // the block in the lists.
   per_thread([&](std::size_t t) {
+   const auto t_cand = std::chrono::steady_clock::now();
    make_search(s, p, *grids[t]);
    const Search& se = *grids[t];
    for (std::size_t b = cshare[t]; b < cshare[t + 1]; ++b) {
@@ -870,7 +886,23 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     out.entries = entries;
     out.pairs = pairs;
    }
+   cand_s[t] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_cand).count();
   });
+  if (T > 1) {
+    // Blocks per second of each thread, and the shares that would have ended together;
+    // half of the way there (the costs are noisy and move with the bed).
+    std::vector<double> speed(T, 0.0);
+    double sum = 0;
+    bool ok = true;
+    for (std::size_t t = 0; t < T; ++t) {
+      const auto nb = static_cast<double>(cshare[t + 1] - cshare[t]);
+      ok = ok && nb > 0 && cand_s[t] > 0;
+      speed[t] = ok ? nb / cand_s[t] : 0.0;
+      sum += speed[t];
+    }
+    if (ok && sum > 0)
+      for (std::size_t t = 0; t < T; ++t) frac[t] = 0.5 * frac[t] + 0.5 * speed[t] / sum;
+  }
 
   // Offsets: full list and owned pairs. The blocks' bases are a prefix sum over the few
   // blocks; within a block, in parallel.

@@ -139,6 +139,7 @@ struct NeighborScratch {
   std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
   std::vector<std::int32_t> pos;
   std::vector<std::shared_ptr<SearchGrids>> searches;  // one per thread, each built and read by its thread
+  std::vector<double> cand_frac;  // per thread, its share of the candidate pass's blocks (adapted to the measured times)
   // Per-thread ranges of slots, one per thread of the calling arena (t's range is
   // [parts[t], parts[t + 1])): the engine's step partition (Simulation::update_parts).
   // Each phase of the build then gives thread t the particles of its range, so the

@@ -211,9 +211,10 @@ TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
 
 // One thread writes the partner-owned entries in a serial visit by id, several threads
 // by each owner's rank in its partner's list, and each thread builds the blocks of its
-// own range (NeighborScratch::parts). Whatever the split, the list, the carried history
-// and the store come out the same to the bit: builds in arenas of 1 and 2 threads, with
-// partition hints that fit, that are skewed, and that are stale (the wrong size).
+// own range (NeighborScratch::parts), its candidates by a split of its own
+// (NeighborScratch::cand_frac). Whatever the splits, the list, the carried history and the
+// store come out the same to the bit: builds in arenas of 1 and 2 threads, with partition
+// hints and candidate splits that fit, that are skewed, and that are stale (the wrong size).
 TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
   for (const bool by_slot : {false, true})
     for (const bool attraction : {false, true})
@@ -229,10 +230,11 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
         };
         // Two builds: the first gives every pair a distinct elongation, then the disks
         // are shifted (less than the skin) and the second build carries the history.
-        auto build = [&](int threads, const std::vector<std::size_t>& hint) {
+        auto build = [&](int threads, const std::vector<std::size_t>& hint, const std::vector<double>& cand_frac) {
           Built b{base, {}};
           NeighborScratch scratch;
           scratch.parts = hint;
+          scratch.cand_frac = cand_frac;
           tbb::task_arena arena(threads);
           arena.execute([&] {
             rebuild_neighbors(b.s, b.l, p, false, scratch);
@@ -245,12 +247,15 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
           });
           return b;
         };
-        const Built ref = build(1, {});
+        const Built ref = build(1, {}, {});
         const std::vector<std::vector<std::size_t>> hints = {{}, {0, n / 2, n}, {0, 7, n}, {0, n - 3, n}, {0, n / 3}};
+        // The candidate pass's own split of the blocks (adapted after each build): even,
+        // skewed, all blocks on one thread, and a stale one (the wrong size).
+        const std::vector<std::vector<double>> cand_fracs = {{}, {0.97, 0.03}, {0.0, 1.0}, {1.0, 0.0}, {1.0}};
         for (std::size_t h = 0; h < hints.size(); ++h) {
           const std::string what = std::string(by_slot ? "by slot" : "by id") + (attraction ? ", attraction" : "") +
                                    (resort ? ", re-sorted" : "") + ", hint " + std::to_string(h);
-          const Built got = build(2, hints[h]);
+          const Built got = build(2, hints[h], cand_fracs[h]);
           EXPECT_EQ(got.l.start, ref.l.start) << what;
           EXPECT_EQ(got.l.count, ref.l.count) << what;
           EXPECT_EQ(got.l.pair_start, ref.l.pair_start) << what;
