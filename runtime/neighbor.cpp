@@ -125,8 +125,8 @@ Range ranges(const ParticleStore& s, bool box) {
   return out;
 }
 
-// Builds the search grids into `se`, reusing its buffers' capacity. Every pass is a
-// loop without a dependence between particles, except the two over the cells' counts.
+// Builds the search grids into `se`. Every pass is a loop without a dependence between
+// particles, except the two over the cells' counts.
 // Which class and which cell a particle is binned in never changes the list: the scan
 // tests every candidate's distance, and each class's reach uses that class's largest
 // radius.
@@ -265,12 +265,6 @@ void make_search(const ParticleStore& s, const ListPolicy& p, Search& se) {
     }
   }
 }
-
-}  // namespace
-
-struct SearchGrids : Search {};
-
-namespace {
 
 // Appends (partner id, slot) of every listed partner j != i, from every class within i's
 // reach of that class. The test runs on the grid's contiguous copies with a branchless
@@ -833,10 +827,9 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // One search grid per thread, each built by the thread that reads it: the grid is
   // read at scattered places, and each line of a grid that the other core wrote is a
   // remote fetch.
-  auto& grids = scratch.searches;
-  if (grids.size() != T) grids.resize(T);
-  for (auto& g : grids)
-    if (!g) g = std::make_shared<SearchGrids>();
+  // (Built per build, not kept: kept per thread they would hold about 44 B per particle
+  // each between builds, and reusing them measured no faster.)
+  std::vector<Search> grids(T);
   // Ids and slots below 2^16: the sort's 32-bit keys hold both (sort_in_registers16).
   const bool keys16 = !p.sort_keys64 && n <= (std::size_t{1} << 16);
   using BlockOut = NeighborScratch::Block;
@@ -847,8 +840,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // the block in the lists.
   per_thread([&](std::size_t t) {
    const auto t_cand = std::chrono::steady_clock::now();
-   make_search(s, p, *grids[t]);
-   const Search& se = *grids[t];
+   make_search(s, p, grids[t]);
+   const Search& se = grids[t];
    for (std::size_t b = cshare[t]; b < cshare[t + 1]; ++b) {
     BlockOut& out = blocks[b];
     const std::size_t i0 = b * kBlock, i1 = std::min(n, i0 + kBlock);

@@ -45,7 +45,6 @@
 #pragma once
 
 #include <cstdint>
-#include <memory>
 #include <vector>
 
 #include "kernels/simd.hpp"
@@ -117,10 +116,9 @@ std::uint32_t morton_key(int cx, int cy);
 // Storage order sorted by (Morton key of the particle's cell, id): order[k] = old slot.
 std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy& p);
 
-struct SearchGrids;  // runtime/neighbor.cpp: one thread's cell grids
-
-// Buffers reused across rebuilds (the carried history, per-block candidates, the
-// threads' search grids), so that a rebuild allocates nothing once sizes have settled.
+// Buffers reused across rebuilds (the carried history, per-block candidates), so that a
+// rebuild allocates little once sizes have settled (the threads' search grids are
+// built afresh).
 struct NeighborScratch {
   // The previous list's pair arrays (swapped out at each rebuild).
   std::vector<std::int32_t> old_pair_start;
@@ -138,7 +136,6 @@ struct NeighborScratch {
   std::vector<Block> blocks;
   std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
   std::vector<std::int32_t> pos;
-  std::vector<std::shared_ptr<SearchGrids>> searches;  // one per thread, each built and read by its thread
   std::vector<double> cand_frac;  // per thread, its share of the candidate pass's blocks (adapted to the measured times)
   // Per-thread ranges of slots, one per thread of the calling arena (t's range is
   // [parts[t], parts[t + 1])): the engine's step partition (Simulation::update_parts).
