@@ -47,10 +47,9 @@ struct ClassGrid {
   std::vector<std::int32_t> cell_start;  // nx*ny + 1
   std::vector<std::int32_t> fill;        // build scratch: each cell's next free item
   std::vector<std::int32_t> items;       // build scratch: the slots, grouped by cell, ascending slot in a cell
-  // The items (the class's particles, grouped by cell, ascending slot in a cell): their
-  // positions and radii, contiguous per cell, and their (id, slot) as the candidate
-  // buffer stores them (std::pair<int32, int32>: the id in the low half), so that a
-  // listed candidate is copied whole (ids are below 2^31: see rebuild_neighbors).
+  // The items' positions and radii, contiguous per cell, and their (id, slot) as the
+  // candidate buffer stores them (std::pair<int32, int32>: the id in the low half), so
+  // that a listed candidate is copied whole (ids are below 2^31: see rebuild_neighbors).
   std::vector<double> ix, iy, ir;
   std::vector<std::uint64_t> ikey;
 };
@@ -893,8 +892,10 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       speed[t] = ok ? nb / cand_s[t] : 0.0;
       sum += speed[t];
     }
-    if (ok && sum > 0)
-      for (std::size_t t = 0; t < T; ++t) frac[t] = 0.5 * frac[t] + 0.5 * speed[t] / sum;
+    // A thread left without blocks has no time to go by: then half-way back to an even
+    // split, so that no share stays at zero once it got there.
+    for (std::size_t t = 0; t < T; ++t)
+      frac[t] = 0.5 * frac[t] + 0.5 * (ok && sum > 0 ? speed[t] / sum : 1.0 / static_cast<double>(T));
   }
 
   // Offsets: full list and owned pairs. The blocks' bases are a prefix sum over the few

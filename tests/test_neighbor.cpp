@@ -282,6 +282,27 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
       }
 }
 
+// The candidate pass's split follows the threads' measured times; a thread left without
+// blocks (a share rounded to none) has no time to go by, and its share goes half-way back
+// to even at each build, so that it gets blocks again.
+TEST(Neighbor, CandidateSplitGivesEveryThreadBlocksAgain) {
+  ParticleStore s = dense_store();
+  const ListPolicy p = policy_for(s, false, 0.5 * kUm);
+  NeighborList l;
+  NeighborScratch scratch;
+  scratch.cand_frac = {1.0, 0.0};
+  tbb::task_arena arena(2);
+  arena.execute([&] { rebuild_neighbors(s, l, p, false, scratch); });
+  ASSERT_EQ(scratch.cand_frac.size(), 2u);
+  EXPECT_EQ(scratch.cand_frac[0], 0.75);
+  EXPECT_EQ(scratch.cand_frac[1], 0.25);
+  // From there both threads have blocks, and the shares stay a split of the whole.
+  for (int k = 0; k < 3; ++k) arena.execute([&] { rebuild_neighbors(s, l, p, false, scratch); });
+  EXPECT_GT(scratch.cand_frac[1], 0.0);
+  EXPECT_NEAR(scratch.cand_frac[0] + scratch.cand_frac[1], 1.0, 1e-12);
+  expect_list_equals(s, l, reference_neighbors(s, p, 0.5 * kUm), "after the split's recovery");
+}
+
 // Every length of a particle's list, 0 to 100, through every path of the rebuild's
 // candidate sort (the register networks on 64-bit keys for up to 8 items, on 32-bit keys
 // for up to 16, 32 and 64, or on 64-bit keys for all of them as beyond 65536 particles;
