@@ -402,6 +402,10 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   // per run beyond set-up and output, and what the comparison with LAMMPS's loop counts.
   const auto loop0 = Clock::now();
   const double output_before_loop = output_s;
+  // setup_time_s: from the start to the loop less the output there (the first frame);
+  // it holds the engine's construction with its first list build, which the phase
+  // timers count as neighbor (and sort) time.
+  const double setup_s = std::max(0.0, std::chrono::duration<double>(loop0 - wall0).count() - output_before_loop);
   double loop_s = 0.0;
   try {
     while (sim.steps() < total) {
@@ -556,6 +560,7 @@ RunOutcome run_core(const SceneConfig& sc, const RunOptions& opt, const Checkpoi
   j["dt_s"] = dt;
   j["simulated_time_s"] = sim.time();
   j["wall_time_s"] = wall;
+  j["setup_time_s"] = setup_s;
   j["loop_time_s"] = loop_s;
   j["particle_steps_per_s"] = loop_s > 0 ? static_cast<double>(sim.steps()) * static_cast<double>(n) / loop_s : 0.0;
   j["packing_density"] = fin.packing;

@@ -192,7 +192,7 @@ std::vector<std::string> run_args(const fs::path& out, const std::string& durati
 // memory (buffer capacities, which depend on the sizes a run has passed through).
 void expect_same_summary(const fs::path& a, const fs::path& b) {
   auto ja = nlohmann::json::parse(slurp(a / "summary.json")), jb = nlohmann::json::parse(slurp(b / "summary.json"));
-  for (const char* k : {"wall_time_s", "loop_time_s", "particle_steps_per_s", "phase_times_s", "threads", "engine_memory_bytes"}) {
+  for (const char* k : {"wall_time_s", "setup_time_s", "loop_time_s", "particle_steps_per_s", "phase_times_s", "threads", "engine_memory_bytes"}) {
     ja.erase(k);
     jb.erase(k);
   }

@@ -113,7 +113,7 @@ TEST_F(CliRun, SummaryHasEveryKey) {
   ASSERT_EQ(status_, 0) << stderr_;
   const nlohmann::json j = summary();
   for (const char* key : {"scene", "seed", "threads", "deterministic", "n_particles", "steps", "dt_s",
-                          "simulated_time_s", "wall_time_s", "loop_time_s", "particle_steps_per_s", "packing_density",
+                          "simulated_time_s", "wall_time_s", "setup_time_s", "loop_time_s", "particle_steps_per_s", "packing_density",
                           "coordination_number", "kinetic_energy_J", "state_hash"})
     EXPECT_TRUE(j.contains(key)) << "summary.json lacks " << key;
   EXPECT_EQ(j["scene"], "demo");
@@ -173,14 +173,21 @@ TEST_F(CliRun, PhaseTimesSplitTheWallTime) {
   EXPECT_GT(pt["output"].get<double>(), 0.0);
   const double wall = j["wall_time_s"].get<double>();
   EXPECT_NEAR(sum, wall, 1e-9 * wall + 1e-12) << "the phases and the rest add up to the wall time";
-  // loop_time_s, the stepping loop less its output, holds the four stepping phases and
-  // lies within the wall time less the output; particle_steps_per_s is taken over it.
+  // loop_time_s, the stepping loop less its output, and setup_time_s, the time before it
+  // less its output (with the engine's first list build, counted as neighbor and sort
+  // time), hold the four phases between them and lie within the wall time less the
+  // output; particle_steps_per_s is taken over the loop. (The loop alone need not hold
+  // the phases: on 200 disks the first build is a few percent of a 5 ms loop.)
   const double phases = pt["pair"].get<double>() + pt["neighbor"].get<double>() + pt["sort"].get<double>() +
                         pt["integrate"].get<double>();
   ASSERT_TRUE(j.contains("loop_time_s"));
+  ASSERT_TRUE(j.contains("setup_time_s"));
   const double loop = j["loop_time_s"].get<double>();
-  EXPECT_GE(loop, phases);
-  EXPECT_LE(loop, wall - pt["output"].get<double>());
+  const double setup = j["setup_time_s"].get<double>();
+  EXPECT_GT(loop, 0.0);
+  EXPECT_GT(setup, 0.0);
+  EXPECT_GE(setup + loop, phases);
+  EXPECT_LE(setup + loop, wall - pt["output"].get<double>() + 1e-9 * wall);
   EXPECT_NEAR(j["particle_steps_per_s"].get<double>(), 2000.0 * 200.0 / loop, 1e-6 * 2000.0 * 200.0 / loop);
 }
 
