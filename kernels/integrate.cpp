@@ -93,11 +93,23 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   std::size_t swept = p.sweep_b0;
   const std::size_t sweep_end = p.sweep_b1;
   const std::int32_t* __restrict row_start = p.sweep_list ? p.sweep_list->pair_start.data() : nullptr;
+  // The far part's rows (split lists): batches [far_swept, far_end), from far_q0.
+  const PairKernelFn far_fn = p.sweep_fn && p.sweep_list->split() ? p.sweep_far_fn : nullptr;
+  const std::int32_t* __restrict far_start = far_fn ? p.sweep_list->far_start.data() : nullptr;
+  const std::size_t far_q0 = far_fn ? p.sweep_list->far_q0 : 0;
+  std::size_t far_swept = far_fn ? far_q0 / simd::W : 0;
+  const std::size_t far_end = far_fn ? p.sweep_list->pair_batches() : 0;
   auto sweep_to = [&](std::size_t upto) __attribute__((always_inline)) {
     if (!sweep_fn) return;
     constexpr std::size_t W = simd::W;
-    if ((static_cast<std::size_t>(row_start[upto]) + W - 1) / W <= swept) return;
     const std::size_t ahead = upto + kAhead < end ? upto + kAhead : end;
+    if (far_fn && (far_q0 + static_cast<std::size_t>(far_start[upto]) + W - 1) / W > far_swept) {
+      std::size_t to = (far_q0 + static_cast<std::size_t>(far_start[ahead]) + W - 1) / W;
+      to = to < far_end ? to : far_end;
+      far_fn(s, *p.sweep_list, law, far_swept, to);  // far pairs never overlap
+      far_swept = to;
+    }
+    if ((static_cast<std::size_t>(row_start[upto]) + W - 1) / W <= swept) return;
     std::size_t to = (static_cast<std::size_t>(row_start[ahead]) + W - 1) / W;
     to = to < sweep_end ? to : sweep_end;
     if (sweep_fn(s, *p.sweep_list, law, swept, to) && p.on_deep) p.on_deep(p.deep_ctx, swept, to);
@@ -315,6 +327,10 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   if (sweep_fn && swept < sweep_end) {
     if (sweep_fn(s, *p.sweep_list, law, swept, sweep_end) && p.on_deep) p.on_deep(p.deep_ctx, swept, sweep_end);
     swept = sweep_end;
+  }
+  if (far_fn && far_swept < far_end) {
+    far_fn(s, *p.sweep_list, law, far_swept, far_end);
+    far_swept = far_end;
   }
   if (wall_over && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
   Motion m;

@@ -41,6 +41,9 @@ struct StepParams {
   PairKernelFn sweep_fn = nullptr;
   NeighborList* sweep_list = nullptr;
   std::size_t sweep_b0 = 0, sweep_b1 = 0;
+  // A split list's far part (NeighborList::far_q0) in the same sweep, row by row, with
+  // its own kernel (kernels::far_pair_kernel); null: none.
+  PairKernelFn sweep_far_fn = nullptr;
   // Called for every range of batches in which sweep_fn found an overlap beyond the
   // guard's bound, while none of their particles has moved yet.
   void (*on_deep)(void* ctx, std::size_t b0, std::size_t b1) = nullptr;

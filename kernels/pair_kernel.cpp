@@ -25,6 +25,33 @@ PairKernelFn select_pair_kernel(const PairKernelKey& key) {
   return nullptr;
 }
 
+bool far_pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p, std::size_t b0, std::size_t b1) {
+  using simd::Vd;
+  constexpr std::size_t W = simd::W;
+  for (std::size_t b = b0; b < b1; ++b) {
+    const std::size_t k = b * W;
+    const std::int32_t* ii = list.pi.data() + k;
+    const std::int32_t* jj = list.pj.data() + k;
+#if defined(__AVX512F__)
+    // The packed records, as the pair kernel loads them (only x, y and R are used, and
+    // the compiler keeps only their part of the transpose).
+    Vd a[8], c[8];
+    simd::load_transpose8(s.rec.data(), ii, a);
+    simd::load_transpose8(s.rec.data(), jj, c);
+    const Vd dx = c[ParticleStore::kRecX] - a[ParticleStore::kRecX];
+    const Vd dy = c[ParticleStore::kRecY] - a[ParticleStore::kRecY];
+    const Vd rs = a[ParticleStore::kRecR] + c[ParticleStore::kRecR];
+#else
+    const Vd dx = simd::gather(s.x.data(), jj) - simd::gather(s.x.data(), ii);
+    const Vd dy = simd::gather(s.y.data(), jj) - simd::gather(s.y.data(), ii);
+    const Vd rs = simd::gather(s.r.data(), ii) + simd::gather(s.r.data(), jj);
+#endif
+    const auto f = apart_attraction_force(p, dx, dy, rs);
+    simd::store_interleaved3(list.pres.data() + 3 * k, f.fx, f.fy, f.ft);
+  }
+  return false;
+}
+
 namespace {
 template <class E>
 void scalar_loop(const ParticleStore& s, NeighborList& l, const LawParams& p, std::size_t p0, std::size_t p1) {
@@ -70,7 +97,10 @@ void evaluate_pair_forces(ParticleStore& s, NeighborList& list, const LawParams&
                           bool scalar) {
   s.refresh_records();  // the caller may have changed the arrays since the last rebuild
   if (scalar) pair_forces_scalar(s, list, p, key, 0, list.pi.size());
-  else select_pair_kernel(key)(s, list, p, 0, list.pair_batches());
+  else {
+    select_pair_kernel(key)(s, list, p, 0, list.near_batches());
+    far_pair_kernel(s, list, p, list.near_batches(), list.pair_batches());
+  }
   const bool rot = key.friction && key.rotation;
   for (auto* v : {&s.fx, &s.fy, &s.tq}) v->assign(s.n + 1, 0.0);
   for (std::size_t i = 0; i < s.n; ++i) {

@@ -34,6 +34,13 @@ struct PairKernelKey {
 
 PairKernelFn select_pair_kernel(const PairKernelKey& key);
 
+// The far part of a split list (NeighborList::far_q0; ListPolicy::split_far): batches of
+// pairs that stay apart until the next build, so the law reduces to the attraction along
+// n, with no elongation and no tangential force: the pair law's result for them, to the
+// bit. Reads positions and radii only and writes only results; never flags an overlap.
+// A PairKernelFn, for the fused sweep.
+bool far_pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p, std::size_t b0, std::size_t b1);
+
 // Scalar reference of the same evaluation over pairs [p0, p1) (tests compare the SIMD
 // path against it bit for bit).
 void pair_forces_scalar(const ParticleStore& s, NeighborList& list, const LawParams& p,
@@ -58,6 +65,8 @@ struct PairSum {
 struct PairSumView {
   const double* pres = nullptr;
   const std::int32_t *inc = nullptr, *start = nullptr, *count = nullptr, *pair_start = nullptr;
+  // Every entry through inc (the slot rule's sums), also for a split list under the id
+  // rule, whose owned pairs are in two parts: the same order and signs, so the same bits.
   bool by_slot = false;
   // The lane tables (NeighborList::lane_off), or null where they are not current.
   const std::int32_t *lane_off = nullptr, *lane_start = nullptr;
@@ -66,7 +75,7 @@ struct PairSumView {
   PairSumView() = default;
   explicit PairSumView(const NeighborList& l)
       : pres(l.pres.data()), inc(l.inc.data()), start(l.start.data()), count(l.count.data()),
-        pair_start(l.pair_start.data()), by_slot(l.by_slot) {
+        pair_start(l.pair_start.data()), by_slot(l.by_slot || l.split()) {
     if (l.lanes_for == l.builds && !l.lane_start.empty()) {
       lane_off = l.lane_off.data();
       lane_start = l.lane_start.data();

@@ -180,6 +180,7 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
   policy_.width = scene_.width;
   policy_.height = scene_.height;
   policy_.r_max = rmax;
+  policy_.split_far = opt_.split_far;
   policy_.own_by_slot = opt_.pair_owner == PairOwner::Slot ||
                         (opt_.pair_owner == PairOwner::Auto && n >= EngineOptions::kSlotOwnerFrom);
 
@@ -434,7 +435,8 @@ void Simulation::update_parts() {
   bool measured = true;
   for (const auto& l : load_) measured = measured && l.per_pair > 0 && l.per_particle > 0;
   auto cost = [&](std::size_t t, std::size_t a, std::size_t b) {
-    const double pairs = static_cast<double>(list_.pair_start[b] - list_.pair_start[a]);
+    double pairs = static_cast<double>(list_.pair_start[b] - list_.pair_start[a]);
+    if (list_.split()) pairs += static_cast<double>(list_.far_start[b] - list_.far_start[a]);
     const double parts = static_cast<double>(b - a);
     return measured ? load_[t].per_pair * pairs + load_[t].per_particle * parts : 2.0 * pairs + parts;
   };
@@ -508,7 +510,8 @@ void Simulation::step() {
     step_params_.sweep_fn = pair_fn_;
     step_params_.sweep_list = &list_;
     step_params_.sweep_b0 = 0;
-    step_params_.sweep_b1 = list_.pair_batches();
+    step_params_.sweep_b1 = list_.near_batches();
+    step_params_.sweep_far_fn = &kernels::far_pair_kernel;  // a split list's far rows, in the same sweep
     step_params_.on_deep = &Simulation::note_deep;
     step_params_.deep_ctx = this;
     motion = finish_fn_(store_, step_params_, 0, n);
@@ -521,7 +524,8 @@ void Simulation::step() {
     if (sweep_deep_) judge_overlaps(sweep_worst_, Worst{});
   } else {
     if (T == 1) {
-      if (pair_fn_(store_, list_, step_params_.law, 0, list_.pair_batches())) deep_overlap_.store(true, std::memory_order_relaxed);
+      if (pair_fn_(store_, list_, step_params_.law, 0, list_.near_batches())) deep_overlap_.store(true, std::memory_order_relaxed);
+      kernels::far_pair_kernel(store_, list_, step_params_.law, list_.near_batches(), list_.pair_batches());
       times_.pair += since(t0);
       // The kernels flag overlaps beyond the guard's bound every step; naming them (and
       // stopping) is the rare path.
@@ -607,16 +611,23 @@ void Simulation::end_step(const kernels::Motion& motion) {
 
 Clock::time_point Simulation::pair_part(std::size_t u) {
   const std::size_t T = part_.size() - 1;
-  // Part t's pairs: the batches from the one holding part t's first owned pair.
+  // Part t's pairs: the batches from the one holding part t's first owned pair (in each
+  // part of a split list).
   auto batch_of = [&](std::size_t t) {
-    return t == T ? list_.pair_batches() : static_cast<std::size_t>(list_.pair_start[part_[t]]) / simd::W;
+    return t == T ? list_.near_batches() : list_.near_batch_of(part_[t]);
   };
   const auto c0 = Clock::now();
   const std::size_t b0 = batch_of(u), b1 = batch_of(u + 1);
   if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
+  double pairs = static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+  if (list_.split()) {
+    auto far_of = [&](std::size_t t) { return t == T ? list_.pair_batches() : list_.far_batch_of(part_[t]); };
+    kernels::far_pair_kernel(store_, list_, step_params_.law, far_of(u), far_of(u + 1));
+    pairs += static_cast<double>(list_.far_start[part_[u + 1]] - list_.far_start[part_[u]]);
+  }
   const auto c1 = Clock::now();
   load_[u].pair_s += std::chrono::duration<double>(c1 - c0).count();
-  load_[u].pairs += static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+  load_[u].pairs += pairs;
   return c1;
 }
 
@@ -1109,11 +1120,11 @@ std::size_t Simulation::memory_bytes() const {
     t += b(*v);
   t += b(s.rec) + b(s.id) + b(s.slot_of_id);
   const NeighborList& l = list_;
-  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_start);
+  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_start);
   const NeighborScratch& c = scratch_;
   t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
-       b(c.pos);
-  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.ids) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask);
+       b(c.fbase) + b(c.pos);
+  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.ids) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask) + b(blk.nfar);
   return t;
 }
 

@@ -63,6 +63,9 @@ struct EngineOptions {
   // higher by slot at 5000 and 30-40% lower at 2e4 and 5e4.
   PairOwner pair_owner = PairOwner::Auto;
   static constexpr std::size_t kSlotOwnerFrom = 12000;
+  // With the attraction, the pairs that cannot touch before the next build apart in the
+  // pair list (ListPolicy::split_far); off: one part. The same results to the bit.
+  bool split_far = true;
 };
 
 // The effects actually simulated: a scene switch that is on *and* a non-zero parameter.

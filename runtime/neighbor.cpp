@@ -1,6 +1,7 @@
 #include "runtime/neighbor.hpp"
 
 #include <algorithm>
+#include <cstdlib>
 #include <bit>
 #include <chrono>
 #include <cmath>
@@ -55,6 +56,15 @@ struct ClassGrid {
 };
 
 static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8, "a candidate is stored as one 64-bit key");
+// A split list's far candidates (ListPolicy::split_far) carry a flag in the slot's sign
+// bit (slots are below 2^31) from the scan through the sort to the fill: the scan has
+// the distance at hand, and the sort by id is blind to the slot half.
+constexpr std::int32_t kSlotMask = 0x7FFFFFFF;
+constexpr std::uint64_t kFarBit = std::uint64_t{1} << 63;  // of the 64-bit candidate
+inline std::int32_t slot_of(std::int32_t second) { return second & kSlotMask; }
+inline bool is_far(std::int32_t second) { return second < 0; }
+// The far pairs' bound beyond R_i + R_j: the skin and a margin (collect_partners).
+inline double far_skin(const ListPolicy& p) { return p.skin + 2e-9 * p.r_max; }
 inline std::uint64_t candidate_key(std::int32_t id, std::int32_t slot) {
   return static_cast<std::uint32_t>(id) | (static_cast<std::uint64_t>(static_cast<std::uint32_t>(slot)) << 32);
 }
@@ -272,11 +282,18 @@ void make_search(const ParticleStore& s, const ListPolicy& p, Search& se) {
 // `out` is a buffer that only grows; `used` is its logical size. A row's candidates are
 // written in place and the buffer is never shrunk, so no append zero-fills memory that the
 // next row overwrites (that fill was a tenth of the scan).
+// Split: flag the far candidates (a template parameter: as a run-time test inside the
+// scan's loop it cost the attraction's candidate pass a third more).
+template <bool Split>
 inline void collect_partners(const Search& se, const ParticleStore& s, const ListPolicy& p, std::size_t i,
                              std::vector<std::pair<std::int32_t, std::int32_t>>& out, std::size_t& used) {
   const double xi = s.x[i], yi = s.y[i], ri = s.r[i];
   const auto me = static_cast<std::int32_t>(s.id[i]);
   const double f = p.attraction ? p.cutoff_factor : 1.0;
+  // Split lists: far where d^2 > (R_i + R_j + skin')^2, skin' = skin + 2e-9 R_max: the
+  // same operations whichever side scans the pair (so both find the same), and a margin
+  // far above the rounding of the distance and of the rebuild rule's bounds.
+  const double skin_far = far_skin(p);
   for (const ClassGrid& g : se.grids) {
     if (g.ikey.empty()) continue;
     const double reach = pair_cut(p, ri + g.rmax);
@@ -319,30 +336,41 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
       // scalar test below (so the same decisions), and the listed keys compressed into
       // place, one store per vector.
       const __m512d vxi = _mm512_set1_pd(xi), vyi = _mm512_set1_pd(yi), vri = _mm512_set1_pd(ri);
-      const __m512d vf = _mm512_set1_pd(f), vskin = _mm512_set1_pd(p.skin);
+      const __m512d vf = _mm512_set1_pd(f), vskin = _mm512_set1_pd(p.skin), vskin_far = _mm512_set1_pd(skin_far);
       const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
       const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
+      const __m512i vfar = _mm512_set1_epi64(static_cast<long long>(kFarBit));
       for (std::size_t k = k0; k < k1; k += 8) {
         const std::size_t left = k1 - k;
         const __mmask8 m = left >= 8 ? static_cast<__mmask8>(0xFF) : static_cast<__mmask8>((1u << left) - 1u);
         const __m512d dx = _mm512_sub_pd(_mm512_maskz_loadu_pd(m, g.ix.data() + k), vxi);
         const __m512d dy = _mm512_sub_pd(_mm512_maskz_loadu_pd(m, g.iy.data() + k), vyi);
-        const __m512d c = _mm512_add_pd(_mm512_mul_pd(vf, _mm512_add_pd(vri, _mm512_maskz_loadu_pd(m, g.ir.data() + k))), vskin);
+        const __m512d rsum = _mm512_add_pd(vri, _mm512_maskz_loadu_pd(m, g.ir.data() + k));
+        const __m512d c = _mm512_add_pd(_mm512_mul_pd(vf, rsum), vskin);
         const __m512d d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
-        const __m512i keys = _mm512_maskz_loadu_epi64(m, g.ikey.data() + k);
+        __m512i keys = _mm512_maskz_loadu_epi64(m, g.ikey.data() + k);
         __mmask8 keep = _mm512_mask_cmp_pd_mask(m, d2, _mm512_mul_pd(c, c), _CMP_LT_OQ);
         keep = _mm512_mask_cmpneq_epi64_mask(keep, _mm512_and_si512(keys, low), vme);
+        if constexpr (Split) {
+          const __m512d cn = _mm512_add_pd(rsum, vskin_far);
+          const __mmask8 far = _mm512_mask_cmp_pd_mask(keep, d2, _mm512_mul_pd(cn, cn), _CMP_GT_OQ);
+          keys = _mm512_mask_or_epi64(keys, far, keys, vfar);
+        }
         _mm512_storeu_si512(static_cast<void*>(dst + w), _mm512_maskz_compress_epi64(keep, keys));
         w += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(keep)));
       }
 #else
       for (std::size_t k = k0; k < k1; ++k) {
         const double dx = g.ix[k] - xi, dy = g.iy[k] - yi;
-        const double c = f * (ri + g.ir[k]) + p.skin;
+        const double rsum = ri + g.ir[k];
+        const double c = f * rsum + p.skin;
+        const double d2 = dx * dx + dy * dy;
         const std::uint64_t key = g.ikey[k];
         const auto id = static_cast<std::int32_t>(static_cast<std::uint32_t>(key));
-        dst[w] = {id, static_cast<std::int32_t>(static_cast<std::uint32_t>(key >> 32))};
-        w += (dx * dx + dy * dy < c * c) & (id != me);
+        const double cn = rsum + skin_far;
+        const std::uint32_t far = Split && d2 > cn * cn ? 0x80000000u : 0u;
+        dst[w] = {id, static_cast<std::int32_t>(static_cast<std::uint32_t>(key >> 32) | far)};
+        w += (d2 < c * c) & (id != me);
       }
 #endif
       used = w;
@@ -396,7 +424,7 @@ __attribute__((always_inline)) inline void merge_runs(__m512i* v, Min mn, Max mx
 // runs never leave the registers.
 template <unsigned NREG>
 inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me,
-                                      std::int32_t at, std::uint64_t& later) {
+                                      std::int32_t at, std::uint64_t& later, std::uint64_t& far) {
   // The items, sorted in registers: each group of 8 by a sorting network (Knuth's
   // 19 comparators in 6 layers), then the sorted groups merged pairwise (bitonic
   // merges) into one run. Each in-register layer pairs every lane with its partner (a
@@ -443,18 +471,24 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
   const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
   const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me)));
   const __m512i vat = _mm512_set1_epi64(at);
+  const __m512i noflag = _mm512_set1_epi64(static_cast<long long>(~kFarBit));  // the slot without the far flag
   std::int32_t below = 0;
-  std::uint64_t mask = 0;
+  std::uint64_t mask = 0, farm = 0;
   for (unsigned r = 0; r < nreg; ++r) {
     const __mmask8 live = live_of(r);
     const __m512i items = _mm512_ror_epi64(v[r], 32);  // back to (id, slot)
+    // A split list's far flags (the items' sign bits), from the registers: read back
+    // from the stored run, each 32-bit load of a lane the 512-bit store wrote would wait
+    // for the store.
+    farm |= static_cast<std::uint64_t>(_mm512_mask_cmplt_epi64_mask(live, items, _mm512_setzero_si512())) << (8 * r);
     _mm512_mask_storeu_epi64(b + 8 * r, live, items);
     // The ids (low halves) below `me`: the partners that own the pair.
     below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
     // The slots (high halves) after `at`: the pairs the slot rule gives this particle.
-    mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi64_mask(live, _mm512_srai_epi64(items, 32), vat)) << (8 * r);
+    mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi64_mask(live, _mm512_srli_epi64(_mm512_and_si512(items, noflag), 32), vat)) << (8 * r);
   }
   later = mask;
+  far = farm;
   return below;
 }
 
@@ -468,7 +502,7 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
 // lists of up to 8 keep the 64-bit register, whose network has 6 layers.
 template <unsigned NREG>
 inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me,
-                                        std::int32_t at, std::uint64_t& later) {
+                                        std::int32_t at, std::uint64_t& later, bool split, std::uint64_t& far) {
   static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
   // A layer: lane i against lane i ^ j; the lanes in `upper` keep the larger key. The
   // network's 10 layers (k = 2..16, j = k/2..1) and the cleaner's 4 (k = 16), as tables.
@@ -499,16 +533,22 @@ inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b
     const unsigned lo = 8 * h;
     return static_cast<__mmask8>(cnt >= lo + 8 ? 0xFFu : cnt > lo ? (1u << (cnt - lo)) - 1u : 0u);
   };
-  const __m512i low16 = _mm512_set1_epi64(0xFFFF);
+  const __m512i low16 = _mm512_set1_epi64(0xFFFF), flag16 = _mm512_set1_epi64(0x8000);
+  // The slot's bits of a key, and where a key's bit 15 goes back to: the slot's (lists
+  // that are not split, up to 65536 particles) or the far flag (split lists).
+  const __m512i slot16 = _mm512_set1_epi64(split ? 0x7FFF : 0xFFFF);
+  const __m128i back15 = _mm_cvtsi32_si128(split ? 48 : 32);
   __m512i v[NREG];
   for (unsigned r = 0; r < NREG; ++r) {
     __m256i half[2];
     for (unsigned h = 0; h < 2; ++h) {
       const __mmask8 live = live_of(2 * r + h);
-      // (id, slot) as id | slot << 32 -> (id << 16) | slot; unused lanes ~0.
+      // (id, slot) as id | slot << 32 -> (id << 16) | slot; unused lanes ~0. A split
+      // list's far flag (the item's bit 63) goes to bit 15: its slots are below 2^15.
       const __m512i x = _mm512_maskz_loadu_epi64(live, b + 8 * (2 * r + h));
-      const __m512i key = _mm512_or_si512(_mm512_slli_epi64(_mm512_and_si512(x, low16), 16),
-                                          _mm512_and_si512(_mm512_srli_epi64(x, 32), low16));
+      const __m512i key = _mm512_or_si512(
+          _mm512_or_si512(_mm512_slli_epi64(_mm512_and_si512(x, low16), 16), _mm512_and_si512(_mm512_srli_epi64(x, 32), low16)),
+          _mm512_and_si512(_mm512_srli_epi64(x, 48), flag16));
       half[h] = _mm512_cvtepi64_epi32(_mm512_mask_blend_epi64(live, _mm512_set1_epi64(0xFFFFFFFFll), key));
     }
     v[r] = _mm512_inserti64x4(_mm512_castsi256_si512(half[0]), half[1], 1);
@@ -520,23 +560,27 @@ inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b
       v, [](__m512i x, __m512i y) { return _mm512_min_epu32(x, y); }, [](__m512i x, __m512i y) { return _mm512_max_epu32(x, y); },
       [&](__m512i x) { return _mm512_permutexvar_epi32(reverse, x); }, clean16);
   const __m512i vme = _mm512_set1_epi32(static_cast<std::int32_t>(static_cast<std::uint32_t>(me) << 16));
-  const __m512i vat = _mm512_set1_epi32(at), low16x = _mm512_set1_epi32(0xFFFF);
+  const __m512i vat = _mm512_set1_epi32(at), low16x = _mm512_set1_epi32(split ? 0x7FFF : 0xFFFF);
   std::int32_t below = 0;
-  std::uint64_t mask = 0;
+  std::uint64_t mask = 0, farm = 0;
   for (unsigned r = 0; r < NREG; ++r) {
     for (unsigned h = 0; h < 2; ++h) {
       const __mmask8 live = live_of(2 * r + h);
       const __m512i key = _mm512_cvtepu32_epi64(h == 0 ? _mm512_castsi512_si256(v[r]) : _mm512_extracti64x4_epi64(v[r], 1));
-      // Back to (id, slot): id | slot << 32.
-      const __m512i item = _mm512_or_si512(_mm512_srli_epi64(key, 16), _mm512_slli_epi64(_mm512_and_si512(key, low16), 32));
+      // Back to (id, slot): id | slot << 32 (and the far flag).
+      const __m512i item = _mm512_or_si512(
+          _mm512_or_si512(_mm512_srli_epi64(key, 16), _mm512_slli_epi64(_mm512_and_si512(key, slot16), 32)),
+          _mm512_sll_epi64(_mm512_and_si512(key, flag16), back15));
       _mm512_mask_storeu_epi64(b + 8 * (2 * r + h), live, item);
     }
     const auto live16 = static_cast<__mmask16>(live_of(2 * r) | (static_cast<unsigned>(live_of(2 * r + 1)) << 8));
     below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epu32_mask(live16, v[r], vme)));
     // The slots (low 16 bits) after `at`.
     mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi32_mask(live16, _mm512_and_si512(v[r], low16x), vat)) << (16 * r);
+    if (split) farm |= static_cast<std::uint64_t>(_mm512_mask_test_epi32_mask(live16, v[r], _mm512_set1_epi32(0x8000))) << (16 * r);
   }
   later = mask;
+  far = farm;
   return below;
 }
 #endif
@@ -549,22 +593,23 @@ inline std::uint64_t later_slots(const std::pair<std::int32_t, std::int32_t>* b,
   std::uint64_t mask = 0;
 #if defined(__AVX512F__)
   const __m512i vme = _mm512_set1_epi64(me);
+  const __m512i noflag = _mm512_set1_epi64(static_cast<long long>(~kFarBit));
   const std::int32_t n = std::min(c, 64);
   for (std::int32_t e = 0; e < n; e += 8) {
     const std::int32_t left = n - e;
     const __mmask8 m = left >= 8 ? static_cast<__mmask8>(0xFF) : static_cast<__mmask8>((1u << left) - 1u);
     const __m512i v = _mm512_maskz_loadu_epi64(m, b + e);
-    const __mmask8 later = _mm512_mask_cmpgt_epi64_mask(m, _mm512_srai_epi64(v, 32), vme);
+    const __mmask8 later = _mm512_mask_cmpgt_epi64_mask(m, _mm512_srli_epi64(_mm512_and_si512(v, noflag), 32), vme);
     mask |= static_cast<std::uint64_t>(later) << e;
   }
 #else
-  for (std::int32_t e = 0; e < std::min(c, 64); ++e) mask |= static_cast<std::uint64_t>(b[e].second > me) << e;
+  for (std::int32_t e = 0; e < std::min(c, 64); ++e) mask |= static_cast<std::uint64_t>(slot_of(b[e].second) > me) << e;
 #endif
   return mask;
 }
 inline std::int32_t count_later(const std::pair<std::int32_t, std::int32_t>* b, std::int32_t c, std::int32_t me) {
   std::int32_t k = 0;
-  for (std::int32_t e = 0; e < c; ++e) k += b[e].second > me;
+  for (std::int32_t e = 0; e < c; ++e) k += slot_of(b[e].second) > me;
   return k;
 }
 
@@ -612,9 +657,11 @@ inline std::int32_t rank_among(const std::int32_t* ids, std::int32_t n, std::int
 // scalar loop of shifts and ors over the stored run that this replaced was worth
 // 0.92-0.99 of the slot rule's whole build (`BM_NeighborBuild`, 5 rounds).
 inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
-                               std::int32_t me, bool keys16, std::int32_t at, std::uint64_t& later) {
-  (void)keys16;  // AVX-512 only
+                               std::int32_t me, bool keys16, std::int32_t at, std::uint64_t& later, bool split,
+                               std::uint64_t& far) {
+  (void)keys16, (void)split;  // AVX-512 only
   const std::ptrdiff_t n = e - b;
+  far = 0;
   if (n > 96) {
     std::sort(b, e);
     later = later_slots(b, static_cast<std::int32_t>(n), at);
@@ -623,15 +670,15 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
 #if defined(__AVX512F__)
   if (n <= 64) {
     const auto cnt = static_cast<unsigned>(n);
-    if (cnt <= 8) return sort_in_registers<1>(b, cnt, me, at, later);
+    if (cnt <= 8) return sort_in_registers<1>(b, cnt, me, at, later, far);
     if (keys16) {
-      if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me, at, later);
-      if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me, at, later);
-      return sort_in_registers16<4>(b, cnt, me, at, later);
+      if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me, at, later, split, far);
+      if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me, at, later, split, far);
+      return sort_in_registers16<4>(b, cnt, me, at, later, split, far);
     }
-    if (cnt <= 16) return sort_in_registers<2>(b, cnt, me, at, later);
-    if (cnt <= 32) return sort_in_registers<4>(b, cnt, me, at, later);
-    return sort_in_registers<8>(b, cnt, me, at, later);
+    if (cnt <= 16) return sort_in_registers<2>(b, cnt, me, at, later, far);
+    if (cnt <= 32) return sort_in_registers<4>(b, cnt, me, at, later, far);
+    return sort_in_registers<8>(b, cnt, me, at, later, far);
   }
 #endif
   if (n > 12) {
@@ -646,6 +693,7 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
     }
     std::copy(tmp, tmp + n, b);
     later = later_slots(b, static_cast<std::int32_t>(n), at);
+    for (std::ptrdiff_t k = 0; k < std::min<std::ptrdiff_t>(n, 64); ++k) far |= static_cast<std::uint64_t>(is_far(b[k].second)) << k;
     return count_below(b, n, me);
   }
   for (auto* it = b + 1; it < e; ++it) {
@@ -658,6 +706,7 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
     *h = v;
   }
   later = later_slots(b, static_cast<std::int32_t>(n), at);
+  for (std::ptrdiff_t k = 0; k < n; ++k) far |= static_cast<std::uint64_t>(is_far(b[k].second)) << k;
   return count_below(b, n, me);
 }
 
@@ -829,8 +878,11 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // (Built per build, not kept: kept per thread they would hold about 44 B per particle
   // each between builds, and reusing them measured no faster.)
   std::vector<Search> grids(T);
-  // Ids and slots below 2^16: the sort's 32-bit keys hold both (sort_in_registers16).
-  const bool keys16 = !p.sort_keys64 && n <= (std::size_t{1} << 16);
+  // Split lists (ListPolicy::split_far): the far pairs apart from the near ones.
+  const bool split = p.attraction && p.split_far;
+  // Ids and slots below 2^16: the sort's 32-bit keys hold both (sort_in_registers16);
+  // a split list's keys hold the far flag in the slot's top bit, so slots below 2^15.
+  const bool keys16 = !p.sort_keys64 && n <= (std::size_t{1} << (split ? 15 : 16));
   using BlockOut = NeighborScratch::Block;
   auto& blocks = scratch.blocks;
   blocks.resize(nblocks);
@@ -848,15 +900,17 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     out.below.resize(i1 - i0);
     out.nown.resize(i1 - i0);
     if (by_slot) out.ownmask.resize(i1 - i0);  // read only by the slot rule
+    if (split) out.nfar.resize(i1 - i0);
     std::size_t used = 0;  // out.items is a grow-only buffer: entries [0, used) are this block's
-    std::int64_t entries = 0, pairs = 0;
+    std::int64_t entries = 0, pairs = 0, far = 0;
     for (std::size_t i = i0; i < i1; ++i) {
       const std::size_t first = used;
-      collect_partners(se, s, p, i, out.items, used);
+      if (split) collect_partners<true>(se, s, p, i, out.items, used);
+      else collect_partners<false>(se, s, p, i, out.items, used);
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
-      std::uint64_t later = 0;
-      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later);
+      std::uint64_t later = 0, farbits = 0;
+      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later, split, farbits);
       if (rank_inc) {  // the ids alone: the partners' rank searches read half the lines
         if (out.ids.size() < used) out.ids.resize(out.items.size());
         std::int32_t* ids = out.ids.data() + first;
@@ -871,12 +925,27 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       out.offs[i - i0] = static_cast<std::int32_t>(first);
       out.below[i - i0] = below;
       out.nown[i - i0] = own;
+      if (split) {  // the owned pairs that are far: by the sort's bits up to 64 items
+        std::int32_t nf = 0;
+        if (c <= 64) {
+          const std::uint64_t all = c == 64 ? ~0ull : (1ull << c) - 1ull;
+          const std::uint64_t owned = by_slot ? later : below >= 64 ? 0 : all & ~((1ull << below) - 1ull);  // by id: the items from `below` on
+          nf = __builtin_popcountll(farbits & owned);
+        } else if (!by_slot) {
+          for (std::int32_t e = below; e < c; ++e) nf += is_far(it[e].second);
+        } else {
+          for (std::int32_t e = 0; e < c; ++e) nf += is_far(it[e].second) & (slot_of(it[e].second) > static_cast<std::int32_t>(i));
+        }
+        out.nfar[i - i0] = nf;
+        far += nf;
+      }
       list.count[i] = c;
       entries += c;
       pairs += own;
     }
     out.entries = entries;
     out.pairs = pairs;
+    out.far = far;
    }
    cand_s[t] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_cand).count();
   });
@@ -902,35 +971,49 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // blocks; within a block, in parallel.
   auto& ebase = scratch.ebase;
   auto& pbase = scratch.pbase;
+  auto& fbase = scratch.fbase;
   ebase.resize(nblocks + 1);
   pbase.resize(nblocks + 1);
-  ebase[0] = pbase[0] = 0;
+  fbase.resize(nblocks + 1);
+  ebase[0] = pbase[0] = fbase[0] = 0;
   for (std::size_t b = 0; b < nblocks; ++b) {
     ebase[b + 1] = ebase[b] + blocks[b].entries;
-    pbase[b + 1] = pbase[b] + blocks[b].pairs;
+    pbase[b + 1] = pbase[b] + blocks[b].pairs - blocks[b].far;
+    fbase[b + 1] = fbase[b] + blocks[b].far;
   }
-  if (ebase[nblocks] > std::numeric_limits<std::int32_t>::max() || pbase[nblocks] > std::numeric_limits<std::int32_t>::max() / 2)
+  if (ebase[nblocks] > std::numeric_limits<std::int32_t>::max() || pbase[nblocks] + fbase[nblocks] > std::numeric_limits<std::int32_t>::max() / 2)
     throw std::length_error("neighbour list: more than 2^30 pairs");
   list.start.resize(n + 1);
   list.pair_start.resize(n + 1);
+  if (split) list.far_start.resize(n + 1);
+  else list.far_start.clear();
   list.start[0] = list.pair_start[0] = 0;
+  if (split) list.far_start[0] = 0;
   per_thread([&](std::size_t t) {
    for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
     const BlockOut& in = blocks[b];
-    auto e = static_cast<std::int32_t>(ebase[b]), q = static_cast<std::int32_t>(pbase[b]);
+    auto e = static_cast<std::int32_t>(ebase[b]), q = static_cast<std::int32_t>(pbase[b]), qf = static_cast<std::int32_t>(fbase[b]);
     const std::size_t i0 = b * kBlock;
     for (std::size_t k = 0; k < in.nown.size(); ++k) {
       const std::size_t i = i0 + k;
+      const std::int32_t nf = split ? in.nfar[k] : 0;
       e += list.count[i];
-      q += in.nown[k];
+      q += in.nown[k] - nf;
       list.start[i + 1] = e;
       list.pair_start[i + 1] = q;
+      if (split) list.far_start[i + 1] = qf += nf;
     }
    }
   });
   const auto total = static_cast<std::size_t>(list.start[n]);
-  const auto npairs = static_cast<std::size_t>(list.pair_start[n]);
-  const std::size_t npad = (npairs + simd::W - 1) / simd::W * simd::W;
+  const auto nnear = static_cast<std::size_t>(list.pair_start[n]);
+  const std::size_t nfar = split ? static_cast<std::size_t>(list.far_start[n]) : 0;
+  constexpr std::size_t Wd = simd::W;
+  // Near pairs, padded to a whole batch; then the far ones, padded.
+  const std::size_t far_q0 = split ? (nnear + Wd - 1) / Wd * Wd : 0;
+  list.far_q0 = far_q0;
+  const std::size_t npairs = split ? far_q0 + nfar : nnear;  // pair indices in use (padding between the parts)
+  const std::size_t npad = (npairs + Wd - 1) / Wd * Wd;
   // Every element of these is written below (or, for pres, never read unwritten), so
   // they are resized, not filled.
   list.j.resize(total);
@@ -938,16 +1021,21 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   list.pi.resize(npad);
   list.pj.resize(npad);
   list.delta.resize(npad);
-  list.partner_id.resize(npairs);
+  list.partner_id.resize(npad);
   list.pres.resize(3 * npad + 5);  // results: written by every evaluation before they are read
   list.pres[3 * npad] = 0.0;       // slack: the finish pass's 4-wide loads read one double past a pair
   list.lane_pad = 3 * npad + 1;    // the lane sums' pad entry: -0.0, which adds nothing to any sum
   for (std::size_t c = 0; c < 4; ++c) list.pres[list.lane_pad + c] = -0.0;
-  for (std::size_t q = npairs; q < npad; ++q) {  // padding lanes: the ghost, no history
-    list.pi[q] = static_cast<std::int32_t>(n);
-    list.pj[q] = 0;
-    list.delta[q] = 0.0;
-  }
+  auto pad = [&](std::size_t q0, std::size_t q1) {  // padding lanes: the ghost, no history
+    for (std::size_t q = q0; q < q1; ++q) {
+      list.pi[q] = static_cast<std::int32_t>(n);
+      list.pj[q] = 0;
+      list.delta[q] = 0.0;
+      list.partner_id[q] = -1;
+    }
+  };
+  pad(nnear, split ? far_q0 : npad);
+  if (split) pad(npairs, npad);
 
   // The old elongation of the pair (ids a, b) in the row of its old owner `os` (pairs
   // by ascending partner id there), found by bisection; 0 if the old list lacked it.
@@ -986,10 +1074,13 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
           const auto c = static_cast<std::size_t>(list.count[a]), below = static_cast<std::size_t>(ab.below[ak]);
           const auto base = static_cast<std::size_t>(list.start[a]);
           auto theirs = [&](std::size_t e) __attribute__((always_inline)) {
-            const auto bs = static_cast<std::size_t>(it[e].second);
-            list.inc[base + e] = static_cast<std::int32_t>(2 * (static_cast<std::size_t>(list.pair_start[bs]) +
-                                                                static_cast<std::size_t>(pos[bs]++)) +
-                                                           (e < below ? 1 : 0));
+            const auto bs = static_cast<std::size_t>(slot_of(it[e].second));
+            // The pair's place in its owner's row: the owner's cursor in the near or the
+            // far part (a pair is far from both sides or from neither), side by side in
+            // one line, chosen by the flag without a branch.
+            const std::size_t q = static_cast<std::size_t>(
+                split ? pos[2 * bs + static_cast<std::size_t>(is_far(it[e].second))]++ : pos[bs]++);
+            list.inc[base + e] = static_cast<std::int32_t>(2 * q + (e < below ? 1 : 0));
           };
           if (!by_slot) {
             // By id these are the first `below` entries.
@@ -1001,12 +1092,21 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             for (std::uint64_t m = ~ab.ownmask[ak] & all; m != 0; m &= m - 1) theirs(static_cast<std::size_t>(__builtin_ctzll(m)));
           } else {
             for (std::size_t e = 0; e < c; ++e)
-              if (static_cast<std::size_t>(it[e].second) < a) theirs(e);
+              if (static_cast<std::size_t>(slot_of(it[e].second)) < a) theirs(e);
           }
         }
   };
   if (!rank_inc) {
-    pos.assign(n, 0);
+    // Each owner's next free pair, in its near row (and, split, in its far row).
+    pos.resize(split ? 2 * n : n);
+    for (std::size_t k = 0; k < n; ++k) {
+      if (split) {
+        pos[2 * k] = list.pair_start[k];
+        pos[2 * k + 1] = static_cast<std::int32_t>(far_q0) + list.far_start[k];
+      } else {
+        pos[k] = list.pair_start[k];
+      }
+    }
     visit();
   }
   // One instantiation per owner rule, thread mode and carry (and for the slot rule's
@@ -1031,8 +1131,9 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             const auto below = static_cast<std::size_t>(in.below[k]);
             const auto me = static_cast<std::int32_t>(s.id[i]);
             const auto si = static_cast<std::int32_t>(i);
-            for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = it[e].second;
+            for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = slot_of(it[e].second);
             std::size_t q = static_cast<std::size_t>(list.pair_start[i]);
+            std::size_t qf = split ? far_q0 + static_cast<std::size_t>(list.far_start[i]) : 0;
             // Carry: the old owner is this particle (by id: its owned pairs are those with a
             // larger partner id), or by slot whichever of the two had the smaller old slot.
             // Where it is this particle, its old row is walked alongside (both by partner id).
@@ -1043,19 +1144,28 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
               he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
             }
             auto mine = [&](std::size_t e) __attribute__((always_inline)) {
-              const std::int32_t slot = it[e].second;
+              const std::int32_t slot = slot_of(it[e].second);
               const std::int32_t partner = it[e].first;
               const bool second = BySlot && e < below;  // this particle has the larger id
-              list.pi[q] = second ? slot : si;
-              list.pj[q] = second ? si : slot;
-              list.partner_id[q] = partner;
-              list.inc[base + e] = static_cast<std::int32_t>(2 * q + (second ? 1 : 0));
+              // A far pair (split lists): its place in the far part, no history (it has
+              // been apart since before the last step, so its elongation is 0).
+              const bool far = is_far(it[e].second);
+              const std::size_t at = far ? qf : q;
+              list.pi[at] = second ? slot : si;
+              list.pj[at] = second ? si : slot;
+              list.partner_id[at] = partner;
+              list.inc[base + e] = static_cast<std::int32_t>(2 * at + (second ? 1 : 0));
               if constexpr (RankInc) {  // the partner's entry: the other side of the pair
                 const auto ps = static_cast<std::size_t>(slot);
                 const BlockOut& pb = blocks[ps / kBlock];
                 const std::int32_t* pids = pb.ids.data() + pb.offs[ps % kBlock];
                 const auto e2 = static_cast<std::size_t>(rank_among(pids, list.count[ps], me));
-                list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = static_cast<std::int32_t>(2 * q + (second ? 0 : 1));
+                list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = static_cast<std::int32_t>(2 * at + (second ? 0 : 1));
+              }
+              if (far) {
+                list.delta[qf] = 0.0;
+                ++qf;
+                return;
               }
               double d = 0.0;
               if constexpr (Carry) {
@@ -1082,7 +1192,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
                 for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
               } else {
                 for (std::size_t e = 0; e < cnt; ++e)
-                  if (it[e].second > si) mine(e);
+                  if (slot_of(it[e].second) > si) mine(e);
               }
             }
             s.x_ref[i] = s.x[i];

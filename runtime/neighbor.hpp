@@ -62,6 +62,12 @@ struct ListPolicy {
   // The candidates' sort on 64-bit keys at any size, as beyond 65536 particles (where
   // ids and slots no longer fit the 32-bit keys' 16 bits each): the same lists; tests.
   bool sort_keys64 = false;
+  // With the attraction: the pairs beyond R_i + R_j + skin at the build (a margin for
+  // rounding aside) kept apart from the others in the pair arrays (NeighborList::far_q0),
+  // so that whole batches of them take the attraction alone. Such a pair cannot touch
+  // before the next build, which comes before any pair can have approached by the skin.
+  // The same results to the bit either way (tests turn it off to check that).
+  bool split_far = true;
 };
 
 struct NeighborList {
@@ -70,10 +76,16 @@ struct NeighborList {
   std::vector<std::int32_t> count;  // real (unpadded) entries per particle
   avec<std::int32_t> j;             // partner slots
   avec<std::int32_t> inc;           // pair of each entry: 2 * pair + (1 if this particle is its pj side: the larger id)
-  // Pair list.
-  std::vector<std::int32_t> pair_start;  // n + 1: pairs owned by each slot (unpadded)
+  // Pair list. Where split (far_start not empty; ListPolicy::split_far), in two parts: the pairs that
+  // may touch before the next build, [0, pairs()) in the owners' rows from pair_start,
+  // padded to far_q0; then the far pairs, apart until then (no elongation, and the
+  // attraction alone: kernels::far_pair_kernel), owner i's from far_q0 + far_start[i],
+  // padded to the end. A row is in partner-id order in either part.
+  std::vector<std::int32_t> pair_start;  // n + 1: near pairs owned by each slot (unpadded)
+  std::vector<std::int32_t> far_start;   // n + 1 where split, else empty: far pairs owned by each slot, from far_q0
+  std::size_t far_q0 = 0;                // first far pair (a multiple of the SIMD width) where split
   avec<std::int32_t> pi, pj;             // slots of the smaller and the larger id; padding lanes (ghost, 0)
-  avec<double> delta;                    // tangential elongation per pair
+  avec<double> delta;                    // tangential elongation per pair (0 for every far pair)
   // Per pair, the id of the side that is not its owner: what the next rebuild's history
   // carry looks up in the owner's row.
   std::vector<std::int32_t> partner_id;
@@ -101,8 +113,16 @@ struct NeighborList {
   std::size_t lanes_for = static_cast<std::size_t>(-1);
 
   std::size_t entries() const { return count.empty() ? 0 : static_cast<std::size_t>(start.back()); }
+  // The near pairs (all pairs where not split): the only ones with history or overlaps.
   std::size_t pairs() const { return pair_start.empty() ? 0 : static_cast<std::size_t>(pair_start.back()); }
+  std::size_t far_pairs() const { return far_start.empty() ? 0 : static_cast<std::size_t>(far_start.back()); }
+  bool split() const { return !far_start.empty(); }
+  // Batches of the whole pair arrays, of the near part and of the far part.
   std::size_t pair_batches() const { return pi.size() / simd::W; }
+  std::size_t near_batches() const { return split() ? far_q0 / simd::W : pair_batches(); }
+  // Batches holding the near / far pairs of the owners in slots [a, b) begin at these.
+  std::size_t near_batch_of(std::size_t a) const { return static_cast<std::size_t>(pair_start[a]) / simd::W; }
+  std::size_t far_batch_of(std::size_t a) const { return (far_q0 + static_cast<std::size_t>(far_start[a])) / simd::W; }
   // Elongation of full-list entry k (the pair's, seen from either side: both are equal).
   double entry_delta(std::size_t k) const { return delta[static_cast<std::size_t>(inc[k] >> 1)]; }
 };
@@ -131,11 +151,12 @@ struct NeighborScratch {
     std::vector<std::int32_t> below;  // per particle: how many partners have a smaller id (its first items)
     std::vector<std::int32_t> nown;   // per particle: how many pairs it owns (partners in later slots)
     std::vector<std::uint64_t> ownmask;  // owner by slot, per particle with at most 64 items: bit e set if it owns item e
-    std::int64_t entries = 0, pairs = 0;  // full-list entries and owned pairs of the block
+    std::vector<std::int32_t> nfar;      // split lists: per particle, how many of its owned pairs are far
+    std::int64_t entries = 0, pairs = 0, far = 0;  // full-list entries, owned pairs (near and far), far pairs of the block
   };
   std::vector<Block> blocks;
-  std::vector<std::int64_t> ebase, pbase;  // per block: first full-list entry and first pair
-  std::vector<std::int32_t> pos;
+  std::vector<std::int64_t> ebase, pbase, fbase;  // per block: first full-list entry, first near pair, first far pair
+  std::vector<std::int32_t> pos;  // the one-thread visit's next free pair per owner (split: near and far, side by side)
   std::vector<double> cand_frac;  // per thread, its share of the candidate pass's blocks (adapted to the measured times)
   // Per-thread ranges of slots, one per thread of the calling arena (t's range is
   // [parts[t], parts[t + 1])): the engine's step partition (Simulation::update_parts).

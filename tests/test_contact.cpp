@@ -592,6 +592,11 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
   }
   EXPECT_GT(contacts, 200);    // the test must cover contacts ...
   EXPECT_GT(attracting, 200);  // ... and pure attraction
+  // ... and both parts of a split list: pairs that may touch, and the far ones, which
+  // kernels::far_pair_kernel evaluates.
+  ASSERT_TRUE(l0.split());
+  EXPECT_GT(l0.pairs(), 200u);
+  EXPECT_GT(l0.far_pairs(), 200u);
 
   // (3) Kernel paths on copies of the same state and history: the scalar reference and
   // the SIMD kernel, each followed by the per-particle sums in partner-id order.
@@ -688,7 +693,13 @@ TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
       }
       (all_apart ? apart : mixed) += 1;
     }
-    for (std::size_t q = 0; q < l0.pairs(); ++q) {
+    // Every real pair: with the attraction the far ones too (a split list's second part).
+    std::vector<std::size_t> real;
+    for (std::size_t q = 0; q < l0.pairs(); ++q) real.push_back(q);
+    for (std::size_t q = l0.far_q0; q < l0.far_q0 + l0.far_pairs(); ++q) real.push_back(q);
+    EXPECT_EQ(l0.split(), attraction);
+    if (attraction) EXPECT_GT(l0.far_pairs(), 100u);
+    for (const std::size_t q : real) {
       ASSERT_TRUE(same_bits(ls.pfx(q), lv.pfx(q)) && same_bits(ls.pfy(q), lv.pfy(q)) && same_bits(ls.pft(q), lv.pft(q)))
           << "pair " << q << (friction ? " (all contact effects)" : " (no damping, no friction)") << ": " << ls.pfx(q) << " " << lv.pfx(q) << " " << ls.pfy(q) << " " << lv.pfy(q) << " " << ls.pft(q) << " " << lv.pft(q);
       ASSERT_TRUE(same_bits(ls.delta[q], lv.delta[q])) << "pair " << q;

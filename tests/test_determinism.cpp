@@ -235,6 +235,55 @@ TEST(Determinism, OutputEveryStepOrNeverGivesSameHash) {
   fs::remove_all(base);
 }
 
+// With the attraction the pair list keeps the pairs that cannot touch before the next
+// build in a part of their own (ListPolicy::split_far), evaluated by a kernel of the
+// attraction alone. Both owner rules and thread counts, split or not: the same bits,
+// rebuild schedule and peak overlap; and no far pair ever touches (checked every step).
+TEST(Determinism, SplitFarListGivesTheSameBits) {
+  const SceneConfig sc = scene();
+  const auto init = agitated(sc);
+  struct Out {
+    std::uint64_t hash;
+    std::size_t builds;
+    double peak;
+  };
+  auto go = [&](int threads, PairOwner owner, bool split) {
+    EngineOptions o{threads, false};
+    o.pair_owner = owner;
+    o.split_far = split;
+    Simulation sim(sc, init, o);
+    std::size_t far_seen = 0, touching = 0;
+    for (int k = 0; k < 400 && touching == 0; ++k) {
+      sim.run_steps(1);
+      const NeighborList& l = sim.neighbors();
+      EXPECT_EQ(l.split(), split);
+      if (!l.split()) continue;
+      far_seen = std::max(far_seen, l.far_pairs());
+      const ParticleStore& st = sim.store();
+      for (std::size_t q = l.far_q0; q < l.far_q0 + l.far_pairs(); ++q) {
+        const auto a = static_cast<std::size_t>(l.pi[q]), b = static_cast<std::size_t>(l.pj[q]);
+        if (!(std::hypot(st.x[b] - st.x[a], st.y[b] - st.y[a]) > st.r[a] + st.r[b]) || l.delta[q] != 0.0) {
+          ADD_FAILURE() << "far pair " << q << " touches at step " << k;
+          ++touching;
+        }
+      }
+    }
+    if (split) EXPECT_GT(far_seen, 10000u) << "the far part must hold most of the attraction's pairs";
+    return Out{sim.state_hash(), sim.list_builds(), sim.peak_relative_overlap()};
+  };
+  const Out ref = go(1, PairOwner::Id, false);
+  for (const int threads : {1, 2})
+    for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot})
+      for (const bool split : {true, false}) {
+        const Out r = go(threads, owner, split);
+        const std::string what = std::to_string(threads) + " thread(s), owner " + (owner == PairOwner::Id ? "id" : "slot") +
+                                 (split ? ", split" : ", one part");
+        EXPECT_EQ(hash_hex(r.hash), hash_hex(ref.hash)) << what;
+        EXPECT_EQ(r.builds, ref.builds) << what;
+        EXPECT_EQ(r.peak, ref.peak) << what;
+      }
+}
+
 TEST(Determinism, DifferentSeedsGiveDifferentHashes) {
   std::vector<std::uint64_t> h;
   for (std::uint64_t seed : {1u, 2u, 3u}) {

@@ -114,7 +114,7 @@ std::vector<std::int32_t> listed_partners(const NeighborList& l, std::size_t i) 
 
 // Checks the list's layout and that it lists exactly `ref` for every particle.
 void expect_list_equals(const ParticleStore& s, const NeighborList& l,
-                        const std::vector<std::vector<std::int32_t>>& ref, const std::string& what) {
+                        const std::vector<std::vector<std::int32_t>>& ref, const std::string& what, const ListPolicy& p) {
   ASSERT_EQ(l.start.size(), s.n + 1) << what;
   ASSERT_EQ(l.count.size(), s.n) << what;
   ASSERT_EQ(l.j.size(), static_cast<std::size_t>(l.start.back())) << what;
@@ -126,25 +126,49 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
   ASSERT_EQ(l.pair_start.size(), s.n + 1) << what;
   ASSERT_EQ(l.pi.size() % simd::W, 0u) << what;
   ASSERT_EQ(l.delta.size(), l.pi.size()) << what;
-  std::size_t real_entries = 0;
+  // With the attraction the list is split (ListPolicy::split_far): the near pairs in
+  // [0, pairs()), the far ones (beyond R_i + R_j + skin, which cannot touch before the
+  // next build) from far_q0, each part in its owners' rows.
+  const bool split = p.attraction && p.split_far;
+  ASSERT_EQ(l.split(), split) << what;
+  if (split) {
+    ASSERT_EQ(l.far_start.size(), s.n + 1) << what;
+    ASSERT_EQ(l.far_q0 % simd::W, 0u) << what;
+    ASSERT_GE(l.far_q0, l.pairs()) << what;
+    ASSERT_LT(l.far_q0, l.pairs() + simd::W) << what << ": the near part is padded to one batch at most";
+    ASSERT_GE(l.pi.size(), l.far_q0 + l.far_pairs()) << what;
+  }
+  std::size_t real_entries = 0, far_seen = 0;
   for (std::size_t i = 0; i < s.n; ++i) {
     real_entries += static_cast<std::size_t>(l.count[i]);
     for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
       const auto c = l.inc[static_cast<std::size_t>(k)];
       const auto q = static_cast<std::size_t>(c >> 1);
       const auto partner = l.j[static_cast<std::size_t>(k)];
-      ASSERT_LT(q, l.pairs()) << what;
+      const bool far = split && q >= l.far_q0;
+      ASSERT_LT(q, far ? l.far_q0 + l.far_pairs() : l.pairs()) << what;
       const auto first = (c & 1) ? partner : static_cast<std::int32_t>(i);
       const auto second = (c & 1) ? static_cast<std::int32_t>(i) : partner;
       ASSERT_EQ(l.pi[q], first) << what << ": pair " << q;
       ASSERT_EQ(l.pj[q], second) << what << ": pair " << q;
       ASSERT_LT(s.id[static_cast<std::size_t>(first)], s.id[static_cast<std::size_t>(second)]) << what;
       const auto owner = static_cast<std::size_t>(l.by_slot ? std::min(first, second) : first);
-      ASSERT_GE(q, static_cast<std::size_t>(l.pair_start[owner])) << what << ": pair " << q << " outside its owner's row";
-      ASSERT_LT(q, static_cast<std::size_t>(l.pair_start[owner + 1])) << what << ": pair " << q << " outside its owner's row";
+      const std::size_t row0 = far ? l.far_q0 + static_cast<std::size_t>(l.far_start[owner]) : static_cast<std::size_t>(l.pair_start[owner]);
+      const std::size_t row1 = far ? l.far_q0 + static_cast<std::size_t>(l.far_start[owner + 1]) : static_cast<std::size_t>(l.pair_start[owner + 1]);
+      ASSERT_GE(q, row0) << what << ": pair " << q << " outside its owner's row";
+      ASSERT_LT(q, row1) << what << ": pair " << q << " outside its owner's row";
+      if (split) {  // far exactly when beyond R_i + R_j + skin (the margin: 1e-9 of it)
+        const auto a = static_cast<std::size_t>(first), b = static_cast<std::size_t>(second);
+        const double d = std::hypot(s.x[b] - s.x[a], s.y[b] - s.y[a]), touch = s.r[a] + s.r[b] + p.skin;
+        if (far) EXPECT_GT(d, touch) << what << ": far pair " << q;
+        else EXPECT_LE(d, touch * (1.0 + 1e-8)) << what << ": near pair " << q;
+        if (far) EXPECT_EQ(l.delta[q], 0.0) << what;
+        far_seen += far;
+      }
     }
   }
-  ASSERT_EQ(2 * l.pairs(), real_entries) << what;
+  ASSERT_EQ(2 * (l.pairs() + l.far_pairs()), real_entries) << what;
+  if (split) ASSERT_EQ(far_seen, 2 * l.far_pairs()) << what;
   std::size_t missed = 0, extra = 0, reported = 0;
   for (std::size_t i = 0; i < s.n; ++i) {
     // Segments are back to back, unpadded.
@@ -198,7 +222,7 @@ TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
         rebuild_neighbors(s, l, p, resort);
         const auto ref = reference_neighbors(s, p, skin);
         ASSERT_GT(total(ref), 0u);
-        expect_list_equals(s, l, ref, what);
+        expect_list_equals(s, l, ref, what, p);
         // The library's own brute force agrees with ours.
         EXPECT_EQ(brute_force_neighbors(s, p), ref) << what;
         // Reference positions are recorded at the build.
@@ -277,7 +301,7 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
             ASSERT_EQ(got.s.x_ref[i], ref.s.x_ref[i]) << what;
           }
           EXPECT_TRUE(std::equal(got.s.rec.begin(), got.s.rec.end(), ref.s.rec.begin(), ref.s.rec.end())) << what;
-          expect_list_equals(got.s, got.l, reference_neighbors(got.s, p, 0.5 * kUm), what);
+          expect_list_equals(got.s, got.l, reference_neighbors(got.s, p, 0.5 * kUm), what, p);
         }
       }
 }
@@ -300,7 +324,7 @@ TEST(Neighbor, CandidateSplitGivesEveryThreadBlocksAgain) {
   for (int k = 0; k < 3; ++k) arena.execute([&] { rebuild_neighbors(s, l, p, false, scratch); });
   EXPECT_GT(scratch.cand_frac[1], 0.0);
   EXPECT_NEAR(scratch.cand_frac[0] + scratch.cand_frac[1], 1.0, 1e-12);
-  expect_list_equals(s, l, reference_neighbors(s, p, 0.5 * kUm), "after the split's recovery");
+  expect_list_equals(s, l, reference_neighbors(s, p, 0.5 * kUm), "after the split's recovery", p);
 }
 
 // Every length of a particle's list, 0 to 100, through every path of the rebuild's
@@ -342,7 +366,7 @@ TEST(Neighbor, EveryListLengthComesOutSortedAndComplete) {
         std::size_t centre = 0;
         while (s.id[centre] != 0) ++centre;
         ASSERT_EQ(ref[centre].size(), k) << what;
-        expect_list_equals(s, l, ref, what);
+        expect_list_equals(s, l, ref, what, p);
       }
 }
 
@@ -389,7 +413,7 @@ TEST(Neighbor, ParticlesOutsideTheBoxAndTinyBoxes) {
       rebuild_neighbors(s, l, p, false);
       const auto ref = reference_neighbors(s, p, 0.3 * kUm);
       EXPECT_GT(total(ref), 0u);
-      expect_list_equals(s, l, ref, "box width " + std::to_string(w / kUm) + " um");
+      expect_list_equals(s, l, ref, "box width " + std::to_string(w / kUm) + " um", p);
     }
   }
 }
@@ -437,7 +461,7 @@ TEST(Neighbor, EveryClassesLargestDiskIsFoundAtHeadAndTail) {
       const auto ref = reference_neighbors(s, p, 0.0);
       ASSERT_EQ(total(ref), 48u) << "the set-up lists the 24 ring pairs and no other";
       expect_list_equals(s, l, ref, std::string(at_head ? "largest disks first" : "largest disks last") +
-                                        (attraction ? ", attraction" : ""));
+                                        (attraction ? ", attraction" : ""), p);
     }
 }
 
