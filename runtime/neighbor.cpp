@@ -422,7 +422,7 @@ __attribute__((always_inline)) inline void merge_runs(__m512i* v, Min mn, Max mx
 // sort_by_id's register sort of cnt <= 8 NREG items (NREG = 1, 2, 4 or 8 registers), one
 // instantiation per register count, so that every register index is a constant and the
 // runs never leave the registers.
-template <unsigned NREG>
+template <unsigned NREG, bool Split>
 inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me,
                                       std::int32_t at, std::uint64_t& later, std::uint64_t& far) {
   // The items, sorted in registers: each group of 8 by a sorting network (Knuth's
@@ -480,12 +480,13 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
     // A split list's far flags (the items' sign bits), from the registers: read back
     // from the stored run, each 32-bit load of a lane the 512-bit store wrote would wait
     // for the store.
-    farm |= static_cast<std::uint64_t>(_mm512_mask_cmplt_epi64_mask(live, items, _mm512_setzero_si512())) << (8 * r);
+    if constexpr (Split) farm |= static_cast<std::uint64_t>(_mm512_mask_cmplt_epi64_mask(live, items, _mm512_setzero_si512())) << (8 * r);
     _mm512_mask_storeu_epi64(b + 8 * r, live, items);
     // The ids (low halves) below `me`: the partners that own the pair.
     below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
     // The slots (high halves) after `at`: the pairs the slot rule gives this particle.
-    mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi64_mask(live, _mm512_srli_epi64(_mm512_and_si512(items, noflag), 32), vat)) << (8 * r);
+    const __m512i slots = Split ? _mm512_srli_epi64(_mm512_and_si512(items, noflag), 32) : _mm512_srai_epi64(items, 32);
+    mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi64_mask(live, slots, vat)) << (8 * r);
   }
   later = mask;
   far = farm;
@@ -670,15 +671,20 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
 #if defined(__AVX512F__)
   if (n <= 64) {
     const auto cnt = static_cast<unsigned>(n);
-    if (cnt <= 8) return sort_in_registers<1>(b, cnt, me, at, later, far);
+    if (cnt <= 8) return split ? sort_in_registers<1, true>(b, cnt, me, at, later, far) : sort_in_registers<1, false>(b, cnt, me, at, later, far);
     if (keys16) {
       if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me, at, later, split, far);
       if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me, at, later, split, far);
       return sort_in_registers16<4>(b, cnt, me, at, later, split, far);
     }
-    if (cnt <= 16) return sort_in_registers<2>(b, cnt, me, at, later, far);
-    if (cnt <= 32) return sort_in_registers<4>(b, cnt, me, at, later, far);
-    return sort_in_registers<8>(b, cnt, me, at, later, far);
+    if (split) {
+      if (cnt <= 16) return sort_in_registers<2, true>(b, cnt, me, at, later, far);
+      if (cnt <= 32) return sort_in_registers<4, true>(b, cnt, me, at, later, far);
+      return sort_in_registers<8, true>(b, cnt, me, at, later, far);
+    }
+    if (cnt <= 16) return sort_in_registers<2, false>(b, cnt, me, at, later, far);
+    if (cnt <= 32) return sort_in_registers<4, false>(b, cnt, me, at, later, far);
+    return sort_in_registers<8, false>(b, cnt, me, at, later, far);
   }
 #endif
   if (n > 12) {
