@@ -109,21 +109,48 @@ void BM_PairKernel(benchmark::State& st) {
   // no other phase in between: the same data stays with the same cores.
   const int threads = static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1));
   tbb::task_arena arena(threads);
+  // A split list (with the attraction): the near part with the full kernel, the far
+  // part with kernels::far_pair_kernel, as the engine runs them.
+  const std::size_t nb = l.near_batches(), all = l.pair_batches();
   for (auto _ : st) {
     if (threads == 1) {
-      fn(s, l, law, 0, l.pair_batches());
+      fn(s, l, law, 0, nb);
+      kernels::far_pair_kernel(s, l, law, nb, all);
     } else {
       arena.execute([&] {
-        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, l.pair_batches(), 256),
-                          [&](const auto& r) { fn(s, l, law, r.begin(), r.end()); });
+        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, all, 256), [&](const auto& r) {
+          const std::size_t m = std::clamp(nb, r.begin(), r.end());
+          fn(s, l, law, r.begin(), m);
+          kernels::far_pair_kernel(s, l, law, m, r.end());
+        });
       });
     }
     benchmark::DoNotOptimize(l.pres.data());
   }
+  st.counters["near_batches"] = static_cast<double>(nb);
+  st.counters["far_batches"] = static_cast<double>(all - nb);
   st.counters["particle_steps_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(s.n), benchmark::Counter::kIsRate);
   st.counters["pairs_per_s"] = benchmark::Counter(
-      static_cast<double>(st.iterations()) * static_cast<double>(l.pairs()), benchmark::Counter::kIsRate);
+      static_cast<double>(st.iterations()) * static_cast<double>(l.pairs() + l.far_pairs()), benchmark::Counter::kIsRate);
+}
+
+// The far part of a split list alone (scenes with the attraction; elsewhere it is empty):
+// the attraction's law on pairs that cannot touch, per batch of 8.
+void BM_FarPairKernel(benchmark::State& st) {
+  Prepared& p = prepared(static_cast<int>(st.range(0)));
+  st.SetLabel(kScenes[st.range(0)]);
+  ParticleStore s = p.sim->store();
+  NeighborList l = p.sim->neighbors();
+  const auto law = law_params(p.scene);
+  const std::size_t nb = l.near_batches(), all = l.pair_batches();
+  for (auto _ : st) {
+    kernels::far_pair_kernel(s, l, law, nb, all);
+    benchmark::DoNotOptimize(l.pres.data());
+  }
+  st.counters["far_batches"] = static_cast<double>(all - nb);
+  st.counters["batches_per_s"] =
+      benchmark::Counter(static_cast<double>(st.iterations()) * static_cast<double>(all - nb), benchmark::Counter::kIsRate);
 }
 
 void BM_NeighborBuild(benchmark::State& st) {
@@ -266,6 +293,27 @@ void BM_Gather(benchmark::State& st) {
   st.counters["elements_per_s"] = benchmark::Counter(static_cast<double>(st.iterations()) * static_cast<double>(idx.size()),
                                                       benchmark::Counter::kIsRate);
 }
+
+// The divider's rate on the far pairs' law (kernels::far_pair_kernel): one square root
+// and two divisions per vector of 8, as the attraction's law takes them (1/d and
+// sigma^2 (R_i + R_j)^2 / d^2), over 16 independent vectors so that only the unit's
+// throughput limits; the multiplies between them cost a fraction of its time.
+void BM_Divider(benchmark::State& st) {
+  simd::Vd d2[16];
+  for (int k = 0; k < 16; ++k) d2[k] = simd::Vd(1.0 + 0.01 * k);
+  const simd::Vd one(1.0), c(0.7);
+  for (auto _ : st) {
+    for (int rep = 0; rep < 64; ++rep)
+      for (int k = 0; k < 16; ++k) {
+        const simd::Vd inv_d = one / xsimd::sqrt(d2[k]);
+        const simd::Vd s2 = c / d2[k];
+        d2[k] = d2[k] + (inv_d * s2) * simd::Vd(1e-300);  // keeps the chain, changes nothing
+      }
+    for (auto& v : d2) benchmark::DoNotOptimize(v);
+  }
+  st.counters["vectors_per_s"] = benchmark::Counter(static_cast<double>(st.iterations()) * 64.0 * 16.0, benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_Divider)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 // The memory floor of the finish pass (docs/performance.md, session 8): per particle
 // it reads the 12 arrays the pass reads (x, y, v, omega, theta, R, m, 1/m, 1/I, the
@@ -471,6 +519,7 @@ BENCHMARK(BM_Effects)->Apply(variant_args)->Unit(benchmark::kMicrosecond)->UseRe
 BENCHMARK(BM_Step)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_Steps16)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseManualTime();
 BENCHMARK(BM_PairKernel)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_FarPairKernel)->Arg(1)->Arg(3)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_NeighborBuild)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_MortonSort)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();
 BENCHMARK(BM_Integrate)->Apply(name_args)->Unit(benchmark::kMicrosecond)->UseRealTime();

@@ -47,7 +47,7 @@ bool far_pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams
     const Vd rs = simd::gather(s.r.data(), ii) + simd::gather(s.r.data(), jj);
 #endif
     const auto f = apart_attraction_force(p, dx, dy, rs);
-    simd::store_interleaved3(list.pres.data() + 3 * k, f.fx, f.fy, f.ft);
+    simd::store_interleaved2z(list.pres.data() + 3 * k, f.fx, f.fy);  // f.ft is +0.0
   }
   return false;
 }
