@@ -33,11 +33,11 @@ bool far_pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams
     const std::int32_t* ii = list.pi.data() + k;
     const std::int32_t* jj = list.pj.data() + k;
 #if defined(__AVX512F__)
-    // The packed records, as the pair kernel loads them (only x, y and R are used, and
-    // the compiler keeps only their part of the transpose).
-    Vd a[8], c[8];
-    simd::load_transpose8(s.rec.data(), ii, a);
-    simd::load_transpose8(s.rec.data(), jj, c);
+    // The packed records' first halves, which hold x, y and R.
+    static_assert(ParticleStore::kRecX < 4 && ParticleStore::kRecY < 4 && ParticleStore::kRecR < 4);
+    Vd a[4], c[4];
+    simd::load_transpose4(s.rec.data(), ii, a);
+    simd::load_transpose4(s.rec.data(), jj, c);
     const Vd dx = c[ParticleStore::kRecX] - a[ParticleStore::kRecX];
     const Vd dy = c[ParticleStore::kRecY] - a[ParticleStore::kRecY];
     const Vd rs = a[ParticleStore::kRecR] + c[ParticleStore::kRecR];

@@ -72,6 +72,26 @@ inline void load_transpose8(const double* rec, const std::int32_t* idx, Vd out[8
   for (int f = 0; f < 8; ++f) out[f] = Vd(t[f]);
 }
 
+// The first 4 fields of 8 records (rec + 8 idx[l], 64-byte aligned): out[f] lane l =
+// rec[8 idx[l] + f] for f < 4. Eight 256-bit loads, four inserts, four unpacks and up to
+// four two-source permutes (a caller that uses 3 fields gets 3), where the 8 x 8
+// transpose takes 8 unpacks and 16 shuffles before the compiler drops what is unused.
+inline void load_transpose4(const double* rec, const std::int32_t* idx, Vd out[4]) {
+  __m512d z[4];
+  for (int k = 0; k < 4; ++k)  // z[k] = record k's half | record k + 4's half
+    z[k] = _mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_load_pd(rec + 8 * static_cast<std::ptrdiff_t>(idx[k]))),
+                              _mm256_load_pd(rec + 8 * static_cast<std::ptrdiff_t>(idx[k + 4])), 1);
+  // u0 = (f0 of 0 1, f2 of 0 1 | f0 of 4 5, f2 of 4 5), u1 the same for f1, f3; u2, u3
+  // for records 2 3 | 6 7.
+  const __m512d u0 = _mm512_unpacklo_pd(z[0], z[1]), u1 = _mm512_unpackhi_pd(z[0], z[1]);
+  const __m512d u2 = _mm512_unpacklo_pd(z[2], z[3]), u3 = _mm512_unpackhi_pd(z[2], z[3]);
+  const __m512i lo = _mm512_setr_epi64(0, 1, 8, 9, 4, 5, 12, 13), hi = _mm512_setr_epi64(2, 3, 10, 11, 6, 7, 14, 15);
+  out[0] = Vd(_mm512_permutex2var_pd(u0, lo, u2));
+  out[1] = Vd(_mm512_permutex2var_pd(u1, lo, u3));
+  out[2] = Vd(_mm512_permutex2var_pd(u0, hi, u2));
+  out[3] = Vd(_mm512_permutex2var_pd(u1, hi, u3));
+}
+
 // The inverse: 8 field vectors written as the 8 consecutive records at rec (64-byte
 // aligned), record l = lanes l of f[0..8), one full cache line each.
 inline void transpose_store8(double* rec, const __m512d f[8]) {

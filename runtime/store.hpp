@@ -41,8 +41,10 @@ struct ParticleStore {
   // them from the arrays (every list rebuild does); the finish pass then updates x, y, v
   // and omega as it advances them. The eighth field, kRecWall, is the finish pass's own:
   // 1 if some wall elongation of the particle may be non-zero (wall_flag), else 0.
+  // x, y and R lead, so that a kernel that needs only them (kernels::far_pair_kernel)
+  // loads and transposes the records' first halves (simd::load_transpose4).
   static constexpr std::size_t kRec = 8;
-  enum RecField : std::size_t { kRecX = 0, kRecY, kRecVx, kRecVy, kRecR, kRecOmega, kRecM, kRecWall };
+  enum RecField : std::size_t { kRecX = 0, kRecY, kRecR, kRecM, kRecVx, kRecVy, kRecOmega, kRecWall };
   static double wall_flag(const ParticleStore& s, std::size_t i) {
     bool any = false;  // by bits: a -0.0 is reset to +0.0 like any other elongation
     for (const auto& w : s.wall_delta) any |= std::bit_cast<std::uint64_t>(w[i]) != 0;
