@@ -208,16 +208,20 @@ TEST(Neighbor, DenseStateHasContacts) {
 }
 
 TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
+  // keys64: the candidates' sort on 64-bit keys, as beyond 32768 disks where a split
+  // list's far flag no longer fits the 32-bit keys (the flag rides in the slot's sign bit).
+  for (const bool keys64 : {false, true})
   for (const bool by_slot : {false, true})
   for (const bool attraction : {true, false})
     for (const double skin : {0.0, 0.5 * kUm, 2.0 * kUm})
       for (const bool resort : {false, true}) {
         const std::string what = std::string("attraction ") + (attraction ? "on" : "off") + ", skin " +
                                  std::to_string(skin / kUm) + " um, resort " + (resort ? "yes" : "no") +
-                                 (by_slot ? ", owner by slot" : ", owner by id");
+                                 (by_slot ? ", owner by slot" : ", owner by id") + (keys64 ? ", 64-bit keys" : "");
         ParticleStore s = dense_store();
         ListPolicy p = policy_for(s, attraction, skin);
         p.own_by_slot = by_slot;
+        p.sort_keys64 = keys64;
         NeighborList l;
         rebuild_neighbors(s, l, p, resort);
         const auto ref = reference_neighbors(s, p, skin);
