@@ -259,7 +259,7 @@ void BM_Effects(benchmark::State& st) {
   for (auto _ : st) sim.step();
   st.counters["particle_steps_per_s"] = benchmark::Counter(
       static_cast<double>(st.iterations()) * static_cast<double>(sim.store().n), benchmark::Counter::kIsRate);
-  st.counters["pairs"] = static_cast<double>(sim.neighbors().pairs());
+  st.counters["pairs"] = static_cast<double>(sim.neighbors().pairs() + sim.neighbors().far_pairs());  // both parts of a split list
 }
 
 void variant_args(benchmark::internal::Benchmark* b) {
