@@ -211,7 +211,8 @@ void BM_Integrate(benchmark::State& st) {
   st.SetLabel(kScenes[st.range(0)]);
   ParticleStore s = p.sim->store();
   const auto& e = p.sim->effects();
-  const auto fn = kernels::select_finish_kernel({e.damping, e.friction, e.rotation, e.gravity, e.background});
+  NeighborList l = p.sim->neighbors();
+  const auto fn = kernels::select_finish_kernel({e.damping, e.friction, e.rotation, e.gravity, e.background, l.split()});
   kernels::StepParams sp;
   sp.law = law_params(p.scene);
   sp.width = p.scene.width;
@@ -219,7 +220,6 @@ void BM_Integrate(benchmark::State& st) {
   sp.g = p.scene.gravity;
   sp.gamma_b = p.scene.gamma_b;
   sp.dt_kick = sp.dt_drift = 0.0;  // forces are applied but nothing moves: repeatable
-  NeighborList l = p.sim->neighbors();
   sp.pairs = &l;  // includes each particle's sum over its pairs
   for (auto _ : st) benchmark::DoNotOptimize(fn(s, sp, 0, s.n));
   st.counters["particle_steps_per_s"] = benchmark::Counter(

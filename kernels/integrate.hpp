@@ -56,6 +56,9 @@ struct StepParams {
 struct FinishKey {
   Damping damping = Damping::None;
   bool friction = false, rotation = false, gravity = false, background = false;
+  // The pair list is split (NeighborList::split(): a far part with two-double results);
+  // the pass refuses a list of the other layout.
+  bool split = false;
 };
 
 // Displacements since the last list build over a range of particles: the two largest

@@ -47,7 +47,7 @@ bool far_pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams
     const Vd rs = simd::gather(s.r.data(), ii) + simd::gather(s.r.data(), jj);
 #endif
     const auto f = apart_attraction_force(p, dx, dy, rs);
-    simd::store_interleaved2z(list.pres.data() + 3 * k, f.fx, f.fy);  // f.ft is +0.0
+    simd::store_interleaved2(list.pres.data() + list.res_of(k), f.fx, f.fy);  // two doubles per far pair (f.ft is +0.0)
   }
   return false;
 }
@@ -63,9 +63,10 @@ void scalar_loop(const ParticleStore& s, NeighborList& l, const LawParams& p, st
     const auto f = pair_force<E>(p, s.x[j] - s.x[i], s.y[j] - s.y[i], s.vx[i] - s.vx[j], s.vy[i] - s.vy[j],
                                  s.r[i] + s.r[j], wsum, meff, delta);
     if (E::friction) l.delta[q] = delta;
-    l.pres[3 * q] = f.fx;
-    l.pres[3 * q + 1] = f.fy;
-    l.pres[3 * q + 2] = f.ft;
+    const std::size_t at = l.res_of(q);
+    l.pres[at] = f.fx;
+    l.pres[at + 1] = f.fy;
+    if (!l.far_pair(q)) l.pres[at + 2] = f.ft;  // a far pair's is +0.0 and not stored
   }
 }
 

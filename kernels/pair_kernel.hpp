@@ -62,6 +62,7 @@ struct PairSum {
 //   (docs/performance.md, session 6).
 // The arrays sum_pairs_of reads, as plain pointers: the finish pass takes them once, so
 // that its stores cannot make the compiler reload them for every particle.
+inline constexpr std::size_t kNotSplit = static_cast<std::size_t>(-1);
 struct PairSumView {
   const double* pres = nullptr;
   const std::int32_t *inc = nullptr, *start = nullptr, *count = nullptr, *pair_start = nullptr;
@@ -71,15 +72,21 @@ struct PairSumView {
   // The lane tables (NeighborList::lane_off), or null where they are not current.
   const std::int32_t *lane_off = nullptr, *lane_start = nullptr;
   const std::uint8_t* lane_side = nullptr;
+  const std::uint8_t* lane_far = nullptr;  // split lists: the far entries of each step
+  // Split lists: pairs from far_q0 on have two-double results (NeighborList::res_of);
+  // kNotSplit otherwise.
+  std::size_t far_q0 = kNotSplit;
   std::size_t lane_blocks = 0;  // aligned blocks of 8 slots that have them
   PairSumView() = default;
   explicit PairSumView(const NeighborList& l)
       : pres(l.pres.data()), inc(l.inc.data()), start(l.start.data()), count(l.count.data()),
-        pair_start(l.pair_start.data()), by_slot(l.by_slot || l.split()) {
+        pair_start(l.pair_start.data()), by_slot(l.by_slot || l.split()),
+        far_q0(l.split() ? l.far_q0 : kNotSplit) {
     if (l.lanes_for == l.builds && !l.lane_start.empty()) {
       lane_off = l.lane_off.data();
       lane_start = l.lane_start.data();
       lane_side = l.lane_side.data();
+      lane_far = l.split() ? l.lane_far.data() : nullptr;
       lane_blocks = l.lane_start.size() - 1;
     }
   }
@@ -97,13 +104,23 @@ inline PairRanges pair_ranges(const PairSumView& l, std::size_t i) {
   return {b, b + static_cast<std::size_t>(l.count[i]) - (q1 - q0), q0, q1};
 }
 
+// Where pair q's results begin in pres: three doubles per pair, or where the list is split
+// (far_q0 set), two from far_q0 on (NeighborList::res_of).
+inline std::size_t res_at(const PairSumView& l, std::size_t q) {
+  return q >= l.far_q0 ? 2 * q + l.far_q0 : 3 * q;  // 3 far_q0 + 2 (q - far_q0)
+}
+
 // The plain loop: the reference the vector path below must match bit for bit (tests).
-inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
+// Split: a far pair adds no tangential term (its +0.0 would change no sum, which starts
+// at +0.0 and so is never -0.0).
+template <bool Split>
+inline PairSum sum_pairs_of_scalar_t(const PairSumView& l, std::size_t i) {
   const double* pres = l.pres;
   const auto [b, e, q0, q1] = pair_ranges(l, i);
   double fx = 0, fy = 0, ft = 0;
   for (std::size_t k = b; k < e; ++k) {
-    const double* r = pres + 3 * static_cast<std::size_t>(l.inc[k] >> 1);
+    const auto q = static_cast<std::size_t>(l.inc[k] >> 1);
+    const double* r = pres + (Split ? res_at(l, q) : 3 * q);
     if (l.inc[k] & 1) {
       fx -= r[0];
       fy -= r[1];
@@ -111,15 +128,18 @@ inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
       fx += r[0];
       fy += r[1];
     }
-    ft += r[2];
+    if (!Split || q < l.far_q0) ft += r[2];
   }
-  for (std::size_t q = q0; q < q1; ++q) {
+  for (std::size_t q = q0; q < q1; ++q) {  // owner by id, never split
     const double* r = pres + 3 * q;
     fx += r[0];
     fy += r[1];
     ft += r[2];
   }
   return PairSum{fx, fy, ft};
+}
+inline PairSum sum_pairs_of_scalar(const PairSumView& l, std::size_t i) {
+  return l.far_q0 != kNotSplit ? sum_pairs_of_scalar_t<true>(l, i) : sum_pairs_of_scalar_t<false>(l, i);
 }
 
 // The same sum with the three components side by side in one vector (fx, fy, ft, and an
@@ -161,20 +181,35 @@ inline PairSum sum_pairs_by_id(const PairSumView& l, std::size_t i) {
 #endif
 }
 
-// Owner by slot: every entry through inc, the sign by its low bit.
-inline PairSum sum_pairs_by_slot(const PairSumView& l, std::size_t i) {
+// Owner by slot (and every split list): every entry through inc, the sign by its low
+// bit. Split: a far pair's two doubles, its tangential lane (the next pair's x) cleared.
+// One instantiation per layout, so that the contact beds' finish pass has the loop it
+// had before the split.
+template <bool Split>
+inline PairSum sum_pairs_by_slot_t(const PairSumView& l, std::size_t i) {
 #if defined(__AVX2__)
   const double* pres = l.pres;
   const auto b = static_cast<std::size_t>(l.start[i]), e = b + static_cast<std::size_t>(l.count[i]);
   __m256d acc = _mm256_setzero_pd();
   for (std::size_t k = b; k < e; ++k) {
     const auto c = static_cast<std::size_t>(l.inc[k]);
-    acc = _mm256_add_pd(acc, _mm256_xor_pd(_mm256_loadu_pd(pres + 3 * (c >> 1)), sign_flip(c & 1)));
+    const std::size_t q = c >> 1;
+    __m256d r;
+    if constexpr (Split) {
+      const __m256d v = _mm256_loadu_pd(pres + res_at(l, q));
+      r = q >= l.far_q0 ? _mm256_blend_pd(v, _mm256_setzero_pd(), 0xC) : v;
+    } else {
+      r = _mm256_loadu_pd(pres + 3 * q);
+    }
+    acc = _mm256_add_pd(acc, _mm256_xor_pd(r, sign_flip(c & 1)));
   }
   return sum_out(acc);
 #else
-  return sum_pairs_of_scalar(l, i);
+  return sum_pairs_of_scalar_t<Split>(l, i);
 #endif
+}
+inline PairSum sum_pairs_by_slot(const PairSumView& l, std::size_t i) {
+  return l.far_q0 != kNotSplit ? sum_pairs_by_slot_t<true>(l, i) : sum_pairs_by_slot_t<false>(l, i);
 }
 
 #if defined(__AVX512F__)
@@ -185,7 +220,8 @@ inline PairSum sum_pairs_by_slot(const PairSumView& l, std::size_t i) {
 // transposed into fx, fy and ft vectors; the pj-side lanes' fx and fy are negated by
 // their sign bits. Against eight sums one after the other, no loop exit depends on a
 // particle's count, and three 8-lane chains replace eight 1-lane chains.
-inline void sum_pairs_lanes(const PairSumView& l, std::size_t b, double* fx, double* fy, double* ft) {
+template <bool Split>
+inline void sum_pairs_lanes_t(const PairSumView& l, std::size_t b, double* fx, double* fy, double* ft) {
   const double* pres = l.pres;
   const auto k0 = static_cast<std::size_t>(l.lane_start[b]), k1 = static_cast<std::size_t>(l.lane_start[b + 1]);
   const __m512i ix = _mm512_setr_epi64(0, 4, 1, 5, 8, 12, 9, 13), it = _mm512_setr_epi64(2, 6, 3, 7, 10, 14, 11, 15);
@@ -204,11 +240,18 @@ inline void sum_pairs_lanes(const PairSumView& l, std::size_t b, double* fx, dou
     const __m512i ey = _mm512_castpd_si512(_mm512_permutex2var_pd(u1, ix, u3));
     ax = _mm512_add_pd(ax, _mm512_castsi512_pd(_mm512_mask_xor_epi64(ex, m, ex, sign)));
     ay = _mm512_add_pd(ay, _mm512_castsi512_pd(_mm512_mask_xor_epi64(ey, m, ey, sign)));
-    at = _mm512_add_pd(at, _mm512_permutex2var_pd(u0, it, u2));
+    // A far entry's tangential lane is the next pair's x (two-double results): skipped,
+    // as its +0.0 would change nothing.
+    if constexpr (Split) at = _mm512_mask_add_pd(at, static_cast<__mmask8>(~l.lane_far[k]), at, _mm512_permutex2var_pd(u0, it, u2));
+    else at = _mm512_add_pd(at, _mm512_permutex2var_pd(u0, it, u2));
   }
   _mm512_store_pd(fx, ax);
   _mm512_store_pd(fy, ay);
   _mm512_store_pd(ft, at);
+}
+inline void sum_pairs_lanes(const PairSumView& l, std::size_t b, double* fx, double* fy, double* ft) {
+  if (l.lane_far) sum_pairs_lanes_t<true>(l, b, fx, fy, ft);
+  else sum_pairs_lanes_t<false>(l, b, fx, fy, ft);
 }
 #endif
 

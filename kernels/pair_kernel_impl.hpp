@@ -1,6 +1,9 @@
 // Body of the SIMD pair kernel, included only by the pair_kernel_*.cpp instantiation units.
 #pragma once
 
+#include <stdexcept>
+#include <string>
+
 #include "kernels/pair_kernel.hpp"
 
 namespace dempack::kernels {
@@ -20,6 +23,11 @@ bool pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p,
   (void)X, (void)Y, (void)VX, (void)VY, (void)OM, (void)R, (void)M, (void)REC;  // one of the two load paths uses them
   // Guard, without a square root: overlap > bound r_min  <=>  d < rsum - bound r_min,
   // and the right side is positive for any bound < 2.
+  // A split list's far part has two-double results (NeighborList::res_of): only
+  // far_pair_kernel evaluates it; this kernel would write past them.
+  if (list.split() && b1 > list.near_batches())
+    throw std::logic_error("pair kernel: called on the far part of a split list (batches " + std::to_string(list.near_batches()) +
+                           " .. " + std::to_string(b1) + "); use kernels::far_pair_kernel there");
   const Vd bound(p.overlap_bound);
   simd::Md deep(false);
   for (std::size_t b = b0; b < b1; ++b) {

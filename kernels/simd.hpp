@@ -132,19 +132,22 @@ inline void store_interleaved3(double* out, const Vd& a, const Vd& b, const Vd& 
 #endif
 }
 
-// store_interleaved3(out, a, b, +0.0): the c slots zeroed by the first permutes' masks,
-// so three permutes instead of six (the far pairs' results: no tangential force).
-inline void store_interleaved2z(double* out, const Vd& a, const Vd& b) {
+// Stores a and b interleaved: out[2l] = a[l], out[2l + 1] = b[l] (2 W doubles, no
+// alignment needed): two two-source permutes and two stores on AVX-512.
+inline void store_interleaved2(double* out, const Vd& a, const Vd& b) {
 #if defined(__AVX512F__)
   static_assert(W == 8);
-  alignas(64) static constexpr std::int64_t k1[3][8] = {
-      {0, 8, 0, 1, 9, 0, 2, 10}, {0, 3, 11, 0, 4, 12, 0, 5}, {13, 0, 6, 14, 0, 7, 15, 0}};
-  static constexpr __mmask8 keep[3] = {0xDB, 0xB6, 0x6D};  // the a and b slots; the c slots get +0.0
   const __m512d va = a, vb = b;
-  for (int v = 0; v < 3; ++v)
-    _mm512_storeu_pd(out + 8 * v, _mm512_maskz_permutex2var_pd(keep[v], va, _mm512_load_si512(k1[v]), vb));
+  _mm512_storeu_pd(out, _mm512_permutex2var_pd(va, _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11), vb));
+  _mm512_storeu_pd(out + 8, _mm512_permutex2var_pd(va, _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15), vb));
 #else
-  store_interleaved3(out, a, b, Vd(0.0));
+  alignas(64) double ta[W], tb[W];
+  a.store_aligned(ta);
+  b.store_aligned(tb);
+  for (std::size_t l = 0; l < W; ++l) {
+    out[2 * l] = ta[l];
+    out[2 * l + 1] = tb[l];
+  }
 #endif
 }
 

@@ -186,7 +186,8 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
 
   pair_key_ = {effects_.damping, effects_.friction, effects_.rotation && effects_.friction, effects_.attraction};
   pair_fn_ = kernels::select_pair_kernel(pair_key_);
-  finish_key_ = {effects_.damping, effects_.friction, effects_.rotation, effects_.gravity, effects_.background};
+  finish_key_ = {effects_.damping, effects_.friction, effects_.rotation, effects_.gravity, effects_.background,
+                 policy_.attraction && policy_.split_far};
   finish_fn_ = kernels::select_finish_kernel(finish_key_);
   step_params_.law = law_params(scene_);
   step_params_.width = scene_.width;
@@ -1120,7 +1121,7 @@ std::size_t Simulation::memory_bytes() const {
     t += b(*v);
   t += b(s.rec) + b(s.id) + b(s.slot_of_id);
   const NeighborList& l = list_;
-  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_start);
+  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_far) + b(l.lane_start);
   const NeighborScratch& c = scratch_;
   t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
        b(c.fbase) + b(c.pos);

@@ -1028,9 +1028,13 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   list.pj.resize(npad);
   list.delta.resize(npad);
   list.partner_id.resize(npad);
-  list.pres.resize(3 * npad + 5);  // results: written by every evaluation before they are read
-  list.pres[3 * npad] = 0.0;       // slack: the finish pass's 4-wide loads read one double past a pair
-  list.lane_pad = 3 * npad + 1;    // the lane sums' pad entry: -0.0, which adds nothing to any sum
+  // Results: three doubles per near pair, two per far pair (NeighborList::res_of);
+  // written by every evaluation before they are read.
+  const std::size_t nres = split ? 3 * far_q0 + 2 * (npad - far_q0) : 3 * npad;
+  list.pres.resize(nres + 5);
+  list.pres[nres] = 0.0;  // slack: the finish pass's 4-wide loads read past a pair
+  list.pres[nres + 1] = 0.0;
+  list.lane_pad = nres + 1;  // the lane sums' pad entry: -0.0, which adds nothing to any sum
   for (std::size_t c = 0; c < 4; ++c) list.pres[list.lane_pad + c] = -0.0;
   auto pad = [&](std::size_t q0, std::size_t q1) {  // padding lanes: the ghost, no history
     for (std::size_t q = q0; q < q1; ++q) {
@@ -1242,6 +1246,9 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     const auto steps = static_cast<std::size_t>(list.lane_start[nb8]);
     list.lane_off.resize(8 * steps);
     list.lane_side.resize(steps);
+    if (split) list.lane_far.resize(steps);
+    else list.lane_far.clear();
+    const __m256i vq0 = _mm256_set1_epi32(static_cast<std::int32_t>(far_q0));
     lanes = true;
     const auto pad = static_cast<std::int32_t>(list.lane_pad);
     per_thread([&](std::size_t t) {
@@ -1259,8 +1266,15 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
           const __mmask8 m = _mm256_cmpgt_epi32_mask(cn, ve);
           const __m256i v = _mm256_mmask_i32gather_epi32(vpad, m, _mm256_add_epi32(st, ve), list.inc.data(), 4);
           const __m256i h = _mm256_srli_epi32(v, 1);
-          _mm256_storeu_si256(reinterpret_cast<__m256i*>(row),
-                              _mm256_mask_blend_epi32(m, vpad, _mm256_add_epi32(h, _mm256_slli_epi32(h, 1))));
+          // 3 q, or for a far pair 3 q - (q - far_q0) = 3 far_q0 + 2 (q - far_q0).
+          __m256i off = _mm256_add_epi32(h, _mm256_slli_epi32(h, 1));
+          __mmask8 far = 0;
+          if (split) {
+            far = _mm256_mask_cmpge_epi32_mask(m, h, vq0);
+            off = _mm256_mask_sub_epi32(off, far, off, _mm256_sub_epi32(h, vq0));
+          }
+          if (split) list.lane_far[k0 + e] = static_cast<std::uint8_t>(far);
+          _mm256_storeu_si256(reinterpret_cast<__m256i*>(row), _mm256_mask_blend_epi32(m, vpad, off));
           list.lane_side[k0 + e] = static_cast<std::uint8_t>(_mm256_mask_test_epi32_mask(m, v, one));
         }
       }

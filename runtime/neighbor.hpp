@@ -94,10 +94,14 @@ struct NeighborList {
   // pi side (x, y) and the tangential component. Interleaved, so that the finish pass, which
   // visits a particle's pairs in partner-id order (scattered q), touches one cache line
   // per pair instead of three.
+  // A split list's far pairs have no tangential force (it is +0.0): their results are
+  // two doubles (x, y) from 3 far_q0, pair q at 3 far_q0 + 2 (q - far_q0) (res_of).
   avec<double> pres;
-  double pfx(std::size_t q) const { return pres[3 * q]; }
-  double pfy(std::size_t q) const { return pres[3 * q + 1]; }
-  double pft(std::size_t q) const { return pres[3 * q + 2]; }
+  bool far_pair(std::size_t q) const { return split() && q >= far_q0; }
+  std::size_t res_of(std::size_t q) const { return far_pair(q) ? 3 * far_q0 + 2 * (q - far_q0) : 3 * q; }
+  double pfx(std::size_t q) const { return pres[res_of(q)]; }
+  double pfy(std::size_t q) const { return pres[res_of(q) + 1]; }
+  double pft(std::size_t q) const { return far_pair(q) ? 0.0 : pres[3 * q + 2]; }
   std::size_t builds = 0;
   // Lane tables of the finish pass's sums (kernels::sum_pairs_lanes), for the aligned
   // blocks of 8 slots (slots 8b .. 8b + 7, b < n / 8): block b has K_b steps
@@ -108,6 +112,10 @@ struct NeighborList {
   // four doubles of -0.0, the exact identity of addition. Valid while lanes_for == builds.
   avec<std::int32_t> lane_off;
   std::vector<std::uint8_t> lane_side;
+  // Per step, a bit per lane set where that entry is a far pair of a split list (its
+  // tangential lane is not a result: the sum skips it, as adding +0.0 would change no
+  // sum, which starts at +0.0 and so is never -0.0). Empty where not split.
+  std::vector<std::uint8_t> lane_far;
   std::vector<std::int32_t> lane_start;
   std::size_t lane_pad = 0;
   std::size_t lanes_for = static_cast<std::size_t>(-1);

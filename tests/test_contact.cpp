@@ -14,6 +14,7 @@
 #include <map>
 #include <numbers>
 #include <random>
+#include <stdexcept>
 #include <utility>
 #include <vector>
 
@@ -698,7 +699,9 @@ TEST(ContactNewton, ApartBatchesGiveTheLawsSignedZeros) {
     for (std::size_t q = 0; q < l0.pairs(); ++q) real.push_back(q);
     for (std::size_t q = l0.far_q0; q < l0.far_q0 + l0.far_pairs(); ++q) real.push_back(q);
     EXPECT_EQ(l0.split(), attraction);
-    if (attraction) EXPECT_GT(l0.far_pairs(), 100u);
+    if (attraction) {
+      EXPECT_GT(l0.far_pairs(), 100u);
+    }
     for (const std::size_t q : real) {
       ASSERT_TRUE(same_bits(ls.pfx(q), lv.pfx(q)) && same_bits(ls.pfy(q), lv.pfy(q)) && same_bits(ls.pft(q), lv.pft(q)))
           << "pair " << q << (friction ? " (all contact effects)" : " (no damping, no friction)") << ": " << ls.pfx(q) << " " << lv.pfx(q) << " " << ls.pfy(q) << " " << lv.pfy(q) << " " << ls.pft(q) << " " << lv.pft(q);
@@ -778,8 +781,10 @@ TEST(ContactFinish, SimdBlocksMatchScalarLoopBitForBit) {
       near += at_wall;
       reset += !at_wall && s.rec[ParticleStore::kRec * i + ParticleStore::kRecWall] != 0.0;
     }
-    pair(a.s, a.l, a.p.law, 0, a.l.pair_batches());
-    pair(b.s, b.l, b.p.law, 0, b.l.pair_batches());
+    for (Copy* c : {&a, &b}) {  // the near part with the full kernel, the far part (split lists) with its own
+      pair(c->s, c->l, c->p.law, 0, c->l.near_batches());
+      kernels::far_pair_kernel(c->s, c->l, c->p.law, c->l.near_batches(), c->l.pair_batches());
+    }
     const kernels::Motion ma = fin(a.s, a.p, 0, n), mb = fin(b.s, b.p, 0, n);
     ASSERT_TRUE(same(a.s.x, b.s.x) && same(a.s.y, b.s.y)) << "step " << step;
     ASSERT_TRUE(same(a.s.vx, b.s.vx) && same(a.s.vy, b.s.vy)) << "step " << step;
@@ -801,6 +806,38 @@ TEST(ContactFinish, SimdBlocksMatchScalarLoopBitForBit) {
   for (int w = 0; w < 4; ++w)
     for (double d : a.s.wall_delta[w]) wall_hist += std::fabs(d);
   EXPECT_GT(wall_hist, 0.0);
+}
+
+// A split list's far pairs have two-double results (NeighborList::res_of): the finish
+// pass is instantiated per layout (FinishKey::split) and refuses a list of the other one,
+// and the full pair kernel refuses the far part, whose results it would overwrite.
+TEST(ContactFinish, RefusesAPairListOfTheOtherLayout) {
+  for (const bool attraction : {true, false}) {
+    SceneConfig sc = newton_scene();
+    sc.effects.attraction = attraction;
+    if (!attraction) sc.epsilon_min = 0.0;
+    Simulation sim(sc, sc.explicit_particles, one_thread());
+    sim.run_steps(3);
+    ASSERT_EQ(sim.neighbors().split(), attraction);
+    ASSERT_EQ(sim.finish_key().split, attraction);
+    ParticleStore s = sim.store();
+    NeighborList l = sim.neighbors();
+    kernels::StepParams p = sim.step_params();
+    p.pairs = &l;
+    kernels::FinishKey wrong = sim.finish_key();
+    wrong.split = !attraction;
+    EXPECT_THROW(kernels::select_finish_kernel(wrong)(s, p, 0, s.n), std::logic_error) << "attraction " << attraction;
+    EXPECT_NO_THROW(kernels::select_finish_kernel(sim.finish_key())(s, p, 0, s.n));
+    const auto pair = kernels::select_pair_kernel(sim.pair_key());
+    if (attraction) {
+      EXPECT_GT(l.far_pairs(), 0u);
+      EXPECT_EQ(l.pres.size(), 3 * l.far_q0 + 2 * (l.pair_batches() * simd::W - l.far_q0) + 5);
+      EXPECT_THROW(pair(s, l, p.law, 0, l.pair_batches()), std::logic_error);
+    } else {
+      EXPECT_EQ(l.pres.size(), 3 * l.pair_batches() * simd::W + 5);
+      EXPECT_NO_THROW(pair(s, l, p.law, 0, l.pair_batches()));
+    }
+  }
 }
 
 // The finish pass sums aligned blocks of 8 particles in lanes (kernels::sum_pairs_lanes,

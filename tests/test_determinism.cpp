@@ -268,7 +268,9 @@ TEST(Determinism, SplitFarListGivesTheSameBits) {
         }
       }
     }
-    if (split) EXPECT_GT(far_seen, 10000u) << "the far part must hold most of the attraction's pairs";
+    if (split) {
+      EXPECT_GT(far_seen, 10000u) << "the far part must hold most of the attraction's pairs";
+    }
     return Out{sim.state_hash(), sim.list_builds(), sim.peak_relative_overlap()};
   };
   const Out ref = go(1, PairOwner::Id, false);

@@ -160,15 +160,20 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
       if (split) {  // far exactly when beyond R_i + R_j + skin (the margin: 1e-9 of it)
         const auto a = static_cast<std::size_t>(first), b = static_cast<std::size_t>(second);
         const double d = std::hypot(s.x[b] - s.x[a], s.y[b] - s.y[a]), touch = s.r[a] + s.r[b] + p.skin;
-        if (far) EXPECT_GT(d, touch) << what << ": far pair " << q;
-        else EXPECT_LE(d, touch * (1.0 + 1e-8)) << what << ": near pair " << q;
-        if (far) EXPECT_EQ(l.delta[q], 0.0) << what;
+        if (far) {
+          EXPECT_GT(d, touch) << what << ": far pair " << q;
+          EXPECT_EQ(l.delta[q], 0.0) << what;
+        } else {
+          EXPECT_LE(d, touch * (1.0 + 1e-8)) << what << ": near pair " << q;
+        }
         far_seen += far;
       }
     }
   }
   ASSERT_EQ(2 * (l.pairs() + l.far_pairs()), real_entries) << what;
-  if (split) ASSERT_EQ(far_seen, 2 * l.far_pairs()) << what;
+  if (split) {
+    ASSERT_EQ(far_seen, 2 * l.far_pairs()) << what;
+  }
   std::size_t missed = 0, extra = 0, reported = 0;
   for (std::size_t i = 0; i < s.n; ++i) {
     // Segments are back to back, unpadded.
