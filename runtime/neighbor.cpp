@@ -493,6 +493,49 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
   return below;
 }
 
+// Two lists of at most 8 items each sorted side by side: sort_in_registers<1, Split>'s
+// network on two registers at once, each layer of the one beside the same layer of the
+// other. The network is a chain of 6 dependent permute-min-max layers; one list at a
+// time left the vector unit waiting on it (a quarter of a monosized contact bed's
+// build, whose lists hold 4-7 items), two chains in flight fill its slots. The same
+// comparators, so the same runs, counts and masks as two calls of the one-list sort.
+template <bool Split>
+inline void sort_two_in_registers(std::pair<std::int32_t, std::int32_t>* const b[2], const unsigned cnt[2],
+                                  const std::int32_t me[2], const std::int32_t at[2], std::int32_t below[2],
+                                  std::uint64_t later[2], std::uint64_t far[2]) {
+  auto layer = [](__m512i& v, __m512i perm, __mmask8 upper) __attribute__((always_inline)) {
+    const __m512i w = _mm512_permutexvar_epi64(perm, v);
+    v = _mm512_mask_blend_epi64(upper, _mm512_min_epu64(v, w), _mm512_max_epu64(v, w));
+  };
+  __mmask8 live[2];
+  __m512i v[2];
+  for (unsigned r = 0; r < 2; ++r) {
+    live[r] = static_cast<__mmask8>(cnt[r] >= 8 ? 0xFFu : (1u << cnt[r]) - 1u);
+    const __m512i x = _mm512_mask_loadu_epi64(_mm512_set1_epi64(-1), live[r], b[r]);
+    v[r] = _mm512_mask_ror_epi64(x, live[r], x, 32);  // (id, slot) -> key with the id high
+  }
+  const __m512i p0 = _mm512_setr_epi64(2, 3, 0, 1, 6, 7, 4, 5), p1 = _mm512_setr_epi64(4, 5, 6, 7, 0, 1, 2, 3);
+  const __m512i p2 = _mm512_setr_epi64(1, 0, 3, 2, 5, 4, 7, 6), p3 = _mm512_setr_epi64(0, 1, 4, 5, 2, 3, 6, 7);
+  const __m512i p4 = _mm512_setr_epi64(0, 4, 2, 6, 1, 5, 3, 7), p5 = _mm512_setr_epi64(0, 2, 1, 4, 3, 6, 5, 7);
+  for (unsigned r = 0; r < 2; ++r) layer(v[r], p0, 0xCC);  // (0,2) (1,3) (4,6) (5,7)
+  for (unsigned r = 0; r < 2; ++r) layer(v[r], p1, 0xF0);  // (0,4) (1,5) (2,6) (3,7)
+  for (unsigned r = 0; r < 2; ++r) layer(v[r], p2, 0xAA);  // (0,1) (2,3) (4,5) (6,7)
+  for (unsigned r = 0; r < 2; ++r) layer(v[r], p3, 0x30);  // (2,4) (3,5)
+  for (unsigned r = 0; r < 2; ++r) layer(v[r], p4, 0x50);  // (1,4) (3,6)
+  for (unsigned r = 0; r < 2; ++r) layer(v[r], p5, 0x54);  // (1,2) (3,4) (5,6)
+  const __m512i low = _mm512_set1_epi64(0xFFFFFFFFll);
+  const __m512i noflag = _mm512_set1_epi64(static_cast<long long>(~kFarBit));
+  for (unsigned r = 0; r < 2; ++r) {
+    const __m512i items = _mm512_ror_epi64(v[r], 32);  // back to (id, slot)
+    far[r] = Split ? static_cast<std::uint64_t>(_mm512_mask_cmplt_epi64_mask(live[r], items, _mm512_setzero_si512())) : 0;
+    _mm512_mask_storeu_epi64(b[r], live[r], items);
+    const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me[r])));
+    below[r] = __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live[r], _mm512_and_si512(items, low), vme)));
+    const __m512i slots = Split ? _mm512_srli_epi64(_mm512_and_si512(items, noflag), 32) : _mm512_srai_epi64(items, 32);
+    later[r] = static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi64_mask(live[r], slots, _mm512_set1_epi64(at[r])));
+  }
+}
+
 // The same sort with 32-bit keys, (id << 16) | slot, where every id and slot is below
 // 2^16 (up to 65536 particles; ids are 0 .. n-1): 16 keys per register, so a list of
 // 9-64 items takes half the registers, and each register is sorted by a bitonic network
@@ -909,14 +952,11 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     if (split) out.nfar.resize(i1 - i0);
     std::size_t used = 0;  // out.items is a grow-only buffer: entries [0, used) are this block's
     std::int64_t entries = 0, pairs = 0, far = 0;
-    for (std::size_t i = i0; i < i1; ++i) {
-      const std::size_t first = used;
-      if (split) collect_partners<true>(se, s, p, i, out.items, used);
-      else collect_partners<false>(se, s, p, i, out.items, used);
+    // Particle i's list, sorted (first: its offset in out.items, c: its count): the
+    // block's counts, owned pairs and far pairs.
+    auto record = [&](std::size_t i, std::size_t first, std::int32_t c, std::int32_t below, std::uint64_t later,
+                      std::uint64_t farbits) __attribute__((always_inline)) {
       auto* it = out.items.data() + first;
-      const auto c = static_cast<std::int32_t>(used - first);
-      std::uint64_t later = 0, farbits = 0;
-      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later, split, farbits);
       if (rank_inc) {  // the ids alone: the partners' rank searches read half the lines
         if (out.ids.size() < used) out.ids.resize(out.items.size());
         std::int32_t* ids = out.ids.data() + first;
@@ -948,6 +988,60 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       list.count[i] = c;
       entries += c;
       pairs += own;
+    };
+    auto collect = [&](std::size_t i) __attribute__((always_inline)) {
+      if (split) collect_partners<true>(se, s, p, i, out.items, used);
+      else collect_partners<false>(se, s, p, i, out.items, used);
+    };
+    std::size_t i = i0;
+#if defined(__AVX512F__)
+    // Two particles at a time where both lists fit one register (sort_two_in_registers),
+    // a pair sorted after the next pair's scan, whose stores of its candidates have then
+    // left the store queue (a load of a run that the scan's overlapping vector stores
+    // just wrote cannot be forwarded from them and waits for them).
+    auto sort_pair = [&](std::size_t i, std::size_t f0, std::size_t f1, std::size_t f2) __attribute__((always_inline)) {
+      const auto c0 = static_cast<std::int32_t>(f1 - f0), c1 = static_cast<std::int32_t>(f2 - f1);
+      std::int32_t below[2];
+      std::uint64_t later[2] = {0, 0}, farbits[2] = {0, 0};
+      std::pair<std::int32_t, std::int32_t>* const it[2] = {out.items.data() + f0, out.items.data() + f1};
+      if (c0 <= 8 && c1 <= 8) {
+        const unsigned cnt[2] = {static_cast<unsigned>(c0), static_cast<unsigned>(c1)};
+        const std::int32_t me[2] = {static_cast<std::int32_t>(s.id[i]), static_cast<std::int32_t>(s.id[i + 1])};
+        const std::int32_t at[2] = {static_cast<std::int32_t>(i), static_cast<std::int32_t>(i + 1)};
+        if (split) sort_two_in_registers<true>(it, cnt, me, at, below, later, farbits);
+        else sort_two_in_registers<false>(it, cnt, me, at, below, later, farbits);
+      } else {
+        for (unsigned r = 0; r < 2; ++r) {
+          const std::int32_t c = r == 0 ? c0 : c1;
+          below[r] = sort_by_id(it[r], it[r] + c, static_cast<std::int32_t>(s.id[i + r]), keys16, static_cast<std::int32_t>(i + r), later[r], split, farbits[r]);
+        }
+      }
+      record(i, f0, c0, below[0], later[0], farbits[0]);
+      record(i + 1, f1, c1, below[1], later[1], farbits[1]);
+    };
+    bool pending = false;
+    std::size_t pf0 = 0, pf1 = 0, pf2 = 0;
+    for (; i + 2 <= i1; i += 2) {
+      const std::size_t f0 = used;
+      collect(i);
+      const std::size_t f1 = used;
+      collect(i + 1);
+      if (pending) sort_pair(i - 2, pf0, pf1, pf2);
+      pending = true;
+      pf0 = f0;
+      pf1 = f1;
+      pf2 = used;
+    }
+    if (pending) sort_pair(i - 2, pf0, pf1, pf2);
+#endif
+    for (; i < i1; ++i) {
+      const std::size_t first = used;
+      collect(i);
+      auto* it = out.items.data() + first;
+      const auto c = static_cast<std::int32_t>(used - first);
+      std::uint64_t later = 0, farbits = 0;
+      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later, split, farbits);
+      record(i, first, c, below, later, farbits);
     }
     out.entries = entries;
     out.pairs = pairs;
