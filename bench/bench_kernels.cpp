@@ -434,6 +434,80 @@ void BM_CoreToCore(benchmark::State& st) {
   st.counters["round_trip_ns"] = seconds * 1e9 / (static_cast<double>(st.iterations()) * kTrips);
 }
 
+// What a line that the other CPU just wrote costs to read, per line, when many are
+// read at once (independent loads, so as many misses in flight as the core allows):
+// the floor under the lines that two threads exchange along the cut between their
+// ranges at every step. CPU 1 writes one double in each of K lines spread over 4 MiB
+// (a fixed random choice), then CPU 0 reads them; the same K lines written by CPU 0
+// itself and read again are the local baseline. Counters: ns per line, remote and
+// local, and their difference times K (the cost of one exchange of K lines).
+void BM_CutLines(benchmark::State& st) {
+  if (std::thread::hardware_concurrency() < 2) {
+    st.SkipWithError("needs two CPUs");
+    return;
+  }
+  const auto K = static_cast<std::size_t>(st.range(0));
+  constexpr std::size_t kLines = (4u << 20) / 64;
+  std::vector<double, xsimd::aligned_allocator<double, 64>> buf(kLines * 8, 1.0);
+  std::vector<std::size_t> at(K);
+  std::uint64_t h = 0x9E3779B97F4A7C15ull;
+  for (auto& a : at) {  // random lines (xorshift; a repeat among 8192 lines is rare and only reads a line twice)
+    h ^= h << 13, h ^= h >> 7, h ^= h << 17;
+    a = (h % kLines) * 8;
+  }
+  alignas(64) std::atomic<int> token{0};
+  std::atomic<bool> stop{false};
+  std::thread partner([&] {
+    pin_to_cpu(1);
+    int seen = 0;
+    while (!stop.load(std::memory_order_relaxed)) {
+      const int v = token.load(std::memory_order_acquire);
+      if (v != seen && (v & 1)) {
+        for (const std::size_t a : at) buf[a] += 1.0;
+        seen = v + 1;
+        token.store(seen, std::memory_order_release);
+      }
+    }
+  });
+  pin_to_cpu(0);
+  int v = 0;
+  double remote = 0, local = 0, sink = 0;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  bool late = false;
+  auto read_all = [&] {
+    double a0 = 0, a1 = 0, a2 = 0, a3 = 0;
+    std::size_t k = 0;
+    for (; k + 4 <= K; k += 4) a0 += buf[at[k]], a1 += buf[at[k + 1]], a2 += buf[at[k + 2]], a3 += buf[at[k + 3]];
+    for (; k < K; ++k) a0 += buf[at[k]];
+    return a0 + a1 + a2 + a3;
+  };
+  for (auto _ : st) {
+    token.store(++v, std::memory_order_release);  // CPU 1 writes the lines
+    ++v;
+    for (unsigned spins = 1; token.load(std::memory_order_acquire) != v && !late; ++spins)
+      if ((spins & 4095) == 0 && std::chrono::steady_clock::now() > deadline) late = true;
+    if (late) break;
+    auto t0 = std::chrono::steady_clock::now();
+    sink += read_all();
+    remote += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    for (const std::size_t a : at) buf[a] += 1.0;  // now CPU 0's
+    t0 = std::chrono::steady_clock::now();
+    sink += read_all();
+    local += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+  stop.store(true);
+  partner.join();
+  benchmark::DoNotOptimize(sink);
+  if (late) {
+    st.SkipWithError("CPU 1 did not answer within 5 s (busy with another process?)");
+    return;
+  }
+  const double it = static_cast<double>(st.iterations()), k = static_cast<double>(K);
+  st.counters["remote_ns_per_line"] = remote * 1e9 / (it * k);
+  st.counters["local_ns_per_line"] = local * 1e9 / (it * k);
+  st.counters["exchange_us"] = (remote - local) * 1e6 / it;
+}
+
 // What the machine's two CPUs deliver together for work that shares nothing: the same
 // fixed work on CPU 0 alone, then on CPUs 0 and 1 at once (each its own copy), as
 // gain = 2 t_alone / t_together, for two kinds of work: chains of vector multiply-adds
@@ -512,6 +586,7 @@ void BM_TwoCpuCeiling(benchmark::State& st) {
 }  // namespace
 
 BENCHMARK(BM_CoreToCore)->Unit(benchmark::kMicrosecond)->UseRealTime()->Iterations(20);
+BENCHMARK(BM_CutLines)->Arg(50)->Arg(200)->Arg(800)->Unit(benchmark::kMicrosecond)->UseRealTime()->Iterations(2000);
 BENCHMARK(BM_TwoCpuCeiling)->Unit(benchmark::kMillisecond)->UseRealTime()->Iterations(5);
 BENCHMARK(BM_Gather)->Arg(4096)->Arg(65536)->Unit(benchmark::kMicrosecond);
 BENCHMARK(BM_StreamFinish)->Arg(5000)->Arg(20000)->Arg(50000)->Arg(500000)->Arg(1000000)->Unit(benchmark::kMicrosecond);
