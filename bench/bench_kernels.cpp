@@ -434,13 +434,18 @@ void BM_CoreToCore(benchmark::State& st) {
   st.counters["round_trip_ns"] = seconds * 1e9 / (static_cast<double>(st.iterations()) * kTrips);
 }
 
-// What a line that the other CPU just wrote costs to read, per line, when many are
-// read at once (independent loads, so as many misses in flight as the core allows):
-// the floor under the lines that two threads exchange along the cut between their
-// ranges at every step. CPU 1 writes one double in each of K lines spread over 4 MiB
-// (a fixed random choice), then CPU 0 reads them; the same K lines written by CPU 0
-// itself and read again are the local baseline. Counters: ns per line, remote and
-// local, and their difference times K (the cost of one exchange of K lines).
+// What the lines two threads exchange along the cut between their ranges cost at best,
+// per line, when many are handled at once (independent loads or stores, so as many
+// misses in flight as the core allows). K lines spread over 4 MiB (a fixed random
+// choice), three exchanges per iteration:
+// - remote read: CPU 1 writes one double in each line, then CPU 0 reads them all (a
+//   record or a pair result the other thread wrote in its last phase);
+// - remote write: CPU 1 reads each line, then CPU 0 writes one double in each and
+//   fences (CPU 0 must take each line back from CPU 1's cache: a record or a result the
+//   other thread read in its last phase, written again);
+// - local: the same reads and writes of lines CPU 0 already holds.
+// Counters: ns per line of each, and `exchange_us`, both remote kinds less local for
+// all K lines (one step's exchange of K lines each way).
 void BM_CutLines(benchmark::State& st) {
   if (std::thread::hardware_concurrency() < 2) {
     st.SkipWithError("needs two CPUs");
@@ -451,29 +456,10 @@ void BM_CutLines(benchmark::State& st) {
   std::vector<double, xsimd::aligned_allocator<double, 64>> buf(kLines * 8, 1.0);
   std::vector<std::size_t> at(K);
   std::uint64_t h = 0x9E3779B97F4A7C15ull;
-  for (auto& a : at) {  // random lines (xorshift; a repeat among 8192 lines is rare and only reads a line twice)
+  for (auto& a : at) {  // random lines (xorshift; a repeat among 65536 lines is rare and only touches a line twice)
     h ^= h << 13, h ^= h >> 7, h ^= h << 17;
     a = (h % kLines) * 8;
   }
-  alignas(64) std::atomic<int> token{0};
-  std::atomic<bool> stop{false};
-  std::thread partner([&] {
-    pin_to_cpu(1);
-    int seen = 0;
-    while (!stop.load(std::memory_order_relaxed)) {
-      const int v = token.load(std::memory_order_acquire);
-      if (v != seen && (v & 1)) {
-        for (const std::size_t a : at) buf[a] += 1.0;
-        seen = v + 1;
-        token.store(seen, std::memory_order_release);
-      }
-    }
-  });
-  pin_to_cpu(0);
-  int v = 0;
-  double remote = 0, local = 0, sink = 0;
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
-  bool late = false;
   auto read_all = [&] {
     double a0 = 0, a1 = 0, a2 = 0, a3 = 0;
     std::size_t k = 0;
@@ -481,31 +467,73 @@ void BM_CutLines(benchmark::State& st) {
     for (; k < K; ++k) a0 += buf[at[k]];
     return a0 + a1 + a2 + a3;
   };
-  for (auto _ : st) {
-    token.store(++v, std::memory_order_release);  // CPU 1 writes the lines
-    ++v;
-    for (unsigned spins = 1; token.load(std::memory_order_acquire) != v && !late; ++spins)
+  auto write_all = [&] {
+    for (const std::size_t a : at) buf[a] = 2.0;
+    std::atomic_thread_fence(std::memory_order_seq_cst);  // the stores complete (mfence)
+  };
+  // cmd: 1 = CPU 1 writes the lines, 2 = CPU 1 reads them; done counts the commands served.
+  alignas(64) std::atomic<int> cmd{0};
+  alignas(64) std::atomic<int> done{0};
+  std::atomic<bool> stop{false};
+  std::atomic<double> partner_sink{0.0};
+  std::thread partner([&] {
+    pin_to_cpu(1);
+    int served = 0;
+    double sink = 0;
+    while (!stop.load(std::memory_order_relaxed)) {
+      const int c = cmd.load(std::memory_order_acquire);
+      if (c == 0) continue;
+      if (c == 1) {
+        for (const std::size_t a : at) buf[a] += 1.0;
+      } else {
+        sink += read_all();
+      }
+      cmd.store(0, std::memory_order_relaxed);
+      done.store(++served, std::memory_order_release);
+    }
+    partner_sink.store(sink);
+  });
+  pin_to_cpu(0);
+  int asked = 0;
+  double rread = 0, rwrite = 0, lread = 0, lwrite = 0, sink = 0;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  bool late = false;
+  auto ask = [&](int c) {
+    cmd.store(c, std::memory_order_release);
+    ++asked;
+    for (unsigned spins = 1; done.load(std::memory_order_acquire) != asked && !late; ++spins)
       if ((spins & 4095) == 0 && std::chrono::steady_clock::now() > deadline) late = true;
+  };
+  using Clock = std::chrono::steady_clock;
+  auto timed = [](auto&& f, double& acc) {
+    const auto t0 = Clock::now();
+    f();
+    acc += std::chrono::duration<double>(Clock::now() - t0).count();
+  };
+  for (auto _ : st) {
+    ask(1);
     if (late) break;
-    auto t0 = std::chrono::steady_clock::now();
-    sink += read_all();
-    remote += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    for (const std::size_t a : at) buf[a] += 1.0;  // now CPU 0's
-    t0 = std::chrono::steady_clock::now();
-    sink += read_all();
-    local += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    timed([&] { sink += read_all(); }, rread);
+    timed([&] { sink += read_all(); }, lread);
+    ask(2);
+    if (late) break;
+    timed(write_all, rwrite);
+    timed(write_all, lwrite);
   }
   stop.store(true);
   partner.join();
   benchmark::DoNotOptimize(sink);
+  benchmark::DoNotOptimize(partner_sink.load());
   if (late) {
     st.SkipWithError("CPU 1 did not answer within 5 s (busy with another process?)");
     return;
   }
   const double it = static_cast<double>(st.iterations()), k = static_cast<double>(K);
-  st.counters["remote_ns_per_line"] = remote * 1e9 / (it * k);
-  st.counters["local_ns_per_line"] = local * 1e9 / (it * k);
-  st.counters["exchange_us"] = (remote - local) * 1e6 / it;
+  st.counters["remote_read_ns_per_line"] = rread * 1e9 / (it * k);
+  st.counters["remote_write_ns_per_line"] = rwrite * 1e9 / (it * k);
+  st.counters["local_read_ns_per_line"] = lread * 1e9 / (it * k);
+  st.counters["local_write_ns_per_line"] = lwrite * 1e9 / (it * k);
+  st.counters["exchange_us"] = (rread + rwrite - lread - lwrite) * 1e6 / it;
 }
 
 // What the machine's two CPUs deliver together for work that shares nothing: the same
