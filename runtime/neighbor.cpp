@@ -424,7 +424,7 @@ __attribute__((always_inline)) inline void merge_runs(__m512i* v, Min mn, Max mx
 // runs never leave the registers.
 template <unsigned NREG, bool Split>
 inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me,
-                                      std::int32_t at, std::uint64_t& later, std::uint64_t& far) {
+                                      std::int32_t at, std::uint64_t& later, std::uint64_t& far, std::int32_t* ids) {
   // The items, sorted in registers: each group of 8 by a sorting network (Knuth's
   // 19 comparators in 6 layers), then the sorted groups merged pairwise (bitonic
   // merges) into one run. Each in-register layer pairs every lane with its partner (a
@@ -482,6 +482,7 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
     // for the store.
     if constexpr (Split) farm |= static_cast<std::uint64_t>(_mm512_mask_cmplt_epi64_mask(live, items, _mm512_setzero_si512())) << (8 * r);
     _mm512_mask_storeu_epi64(b + 8 * r, live, items);
+    if (ids) _mm256_mask_storeu_epi32(ids + 8 * r, live, _mm512_cvtepi64_epi32(items));  // from the register (sort_by_id)
     // The ids (low halves) below `me`: the partners that own the pair.
     below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live, _mm512_and_si512(items, low), vme)));
     // The slots (high halves) after `at`: the pairs the slot rule gives this particle.
@@ -502,7 +503,7 @@ inline std::int32_t sort_in_registers(std::pair<std::int32_t, std::int32_t>* b, 
 template <bool Split>
 inline void sort_two_in_registers(std::pair<std::int32_t, std::int32_t>* const b[2], const unsigned cnt[2],
                                   const std::int32_t me[2], const std::int32_t at[2], std::int32_t below[2],
-                                  std::uint64_t later[2], std::uint64_t far[2]) {
+                                  std::uint64_t later[2], std::uint64_t far[2], std::int32_t* const ids[2]) {
   auto layer = [](__m512i& v, __m512i perm, __mmask8 upper) __attribute__((always_inline)) {
     const __m512i w = _mm512_permutexvar_epi64(perm, v);
     v = _mm512_mask_blend_epi64(upper, _mm512_min_epu64(v, w), _mm512_max_epu64(v, w));
@@ -529,6 +530,7 @@ inline void sort_two_in_registers(std::pair<std::int32_t, std::int32_t>* const b
     const __m512i items = _mm512_ror_epi64(v[r], 32);  // back to (id, slot)
     far[r] = Split ? static_cast<std::uint64_t>(_mm512_mask_cmplt_epi64_mask(live[r], items, _mm512_setzero_si512())) : 0;
     _mm512_mask_storeu_epi64(b[r], live[r], items);
+    if (ids[r]) _mm256_mask_storeu_epi32(ids[r], live[r], _mm512_cvtepi64_epi32(items));
     const __m512i vme = _mm512_set1_epi64(static_cast<std::int64_t>(static_cast<std::uint32_t>(me[r])));
     below[r] = __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epi64_mask(live[r], _mm512_and_si512(items, low), vme)));
     const __m512i slots = Split ? _mm512_srli_epi64(_mm512_and_si512(items, noflag), 32) : _mm512_srai_epi64(items, 32);
@@ -546,7 +548,8 @@ inline void sort_two_in_registers(std::pair<std::int32_t, std::int32_t>* const b
 // lists of up to 8 keep the 64-bit register, whose network has 6 layers.
 template <unsigned NREG>
 inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b, unsigned cnt, std::int32_t me,
-                                        std::int32_t at, std::uint64_t& later, bool split, std::uint64_t& far) {
+                                        std::int32_t at, std::uint64_t& later, bool split, std::uint64_t& far,
+                                        std::int32_t* ids) {
   static_assert(sizeof(std::pair<std::int32_t, std::int32_t>) == 8);
   // A layer: lane i against lane i ^ j; the lanes in `upper` keep the larger key. The
   // network's 10 layers (k = 2..16, j = k/2..1) and the cleaner's 4 (k = 16), as tables.
@@ -618,6 +621,7 @@ inline std::int32_t sort_in_registers16(std::pair<std::int32_t, std::int32_t>* b
       _mm512_mask_storeu_epi64(b + 8 * (2 * r + h), live, item);
     }
     const auto live16 = static_cast<__mmask16>(live_of(2 * r) | (static_cast<unsigned>(live_of(2 * r + 1)) << 8));
+    if (ids) _mm512_mask_storeu_epi32(ids + 16 * r, live16, _mm512_srli_epi32(v[r], 16));  // a key's id: its upper 16 bits
     below += __builtin_popcount(static_cast<unsigned>(_mm512_mask_cmplt_epu32_mask(live16, v[r], vme)));
     // The slots (low 16 bits) after `at`.
     mask |= static_cast<std::uint64_t>(_mm512_mask_cmpgt_epi32_mask(live16, _mm512_and_si512(v[r], low16x), vat)) << (16 * r);
@@ -658,7 +662,9 @@ inline std::int32_t count_later(const std::pair<std::int32_t, std::int32_t>* b, 
 }
 
 // Sorts a short run of (partner id, slot) pairs by id (ids in a run are distinct), and
-// returns how many ids are below `me` (the partners that own the pair).
+// returns how many ids are below `me` (the partners that own the pair). Where `ids` is
+// not null, the sorted ids alone go there too (the register sorts store them from their
+// registers).
 // - up to 64 with AVX-512: sorting networks and bitonic merges in registers (below),
 //   on 32-bit keys beyond 8 items where ids and slots fit 16 bits (`keys16`);
 // - up to 12 otherwise: insertion sort, the common contacts-only lists;
@@ -702,32 +708,37 @@ inline std::int32_t rank_among(const std::int32_t* ids, std::int32_t n, std::int
 // 0.92-0.99 of the slot rule's whole build (`BM_NeighborBuild`, 5 rounds).
 inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pair<std::int32_t, std::int32_t>* e,
                                std::int32_t me, bool keys16, std::int32_t at, std::uint64_t& later, bool split,
-                               std::uint64_t& far) {
+                               std::uint64_t& far, std::int32_t* ids) {
   (void)keys16, (void)split;  // AVX-512 only
   const std::ptrdiff_t n = e - b;
   far = 0;
+  auto copy_ids = [&] {
+    if (ids)
+      for (std::ptrdiff_t k = 0; k < n; ++k) ids[k] = b[k].first;
+  };
   if (n > 96) {
     std::sort(b, e);
     later = later_slots(b, static_cast<std::int32_t>(n), at);
+    copy_ids();
     return count_below(b, n, me);
   }
 #if defined(__AVX512F__)
   if (n <= 64) {
     const auto cnt = static_cast<unsigned>(n);
-    if (cnt <= 8) return split ? sort_in_registers<1, true>(b, cnt, me, at, later, far) : sort_in_registers<1, false>(b, cnt, me, at, later, far);
+    if (cnt <= 8) return split ? sort_in_registers<1, true>(b, cnt, me, at, later, far, ids) : sort_in_registers<1, false>(b, cnt, me, at, later, far, ids);
     if (keys16) {
-      if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me, at, later, split, far);
-      if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me, at, later, split, far);
-      return sort_in_registers16<4>(b, cnt, me, at, later, split, far);
+      if (cnt <= 16) return sort_in_registers16<1>(b, cnt, me, at, later, split, far, ids);
+      if (cnt <= 32) return sort_in_registers16<2>(b, cnt, me, at, later, split, far, ids);
+      return sort_in_registers16<4>(b, cnt, me, at, later, split, far, ids);
     }
     if (split) {
-      if (cnt <= 16) return sort_in_registers<2, true>(b, cnt, me, at, later, far);
-      if (cnt <= 32) return sort_in_registers<4, true>(b, cnt, me, at, later, far);
-      return sort_in_registers<8, true>(b, cnt, me, at, later, far);
+      if (cnt <= 16) return sort_in_registers<2, true>(b, cnt, me, at, later, far, ids);
+      if (cnt <= 32) return sort_in_registers<4, true>(b, cnt, me, at, later, far, ids);
+      return sort_in_registers<8, true>(b, cnt, me, at, later, far, ids);
     }
-    if (cnt <= 16) return sort_in_registers<2, false>(b, cnt, me, at, later, far);
-    if (cnt <= 32) return sort_in_registers<4, false>(b, cnt, me, at, later, far);
-    return sort_in_registers<8, false>(b, cnt, me, at, later, far);
+    if (cnt <= 16) return sort_in_registers<2, false>(b, cnt, me, at, later, far, ids);
+    if (cnt <= 32) return sort_in_registers<4, false>(b, cnt, me, at, later, far, ids);
+    return sort_in_registers<8, false>(b, cnt, me, at, later, far, ids);
   }
 #endif
   if (n > 12) {
@@ -743,6 +754,7 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
     std::copy(tmp, tmp + n, b);
     later = later_slots(b, static_cast<std::int32_t>(n), at);
     for (std::ptrdiff_t k = 0; k < std::min<std::ptrdiff_t>(n, 64); ++k) far |= static_cast<std::uint64_t>(is_far(b[k].second)) << k;
+    copy_ids();
     return count_below(b, n, me);
   }
   for (auto* it = b + 1; it < e; ++it) {
@@ -756,6 +768,7 @@ inline std::int32_t sort_by_id(std::pair<std::int32_t, std::int32_t>* b, std::pa
   }
   later = later_slots(b, static_cast<std::int32_t>(n), at);
   for (std::ptrdiff_t k = 0; k < n; ++k) far |= static_cast<std::uint64_t>(is_far(b[k].second)) << k;
+  copy_ids();
   return count_below(b, n, me);
 }
 
@@ -883,7 +896,6 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     s.refresh_records(scratch.parts);
   }
   auto old_slot = [&](std::size_t k) { return moved ? static_cast<std::size_t>(order[k]) : k; };
-
   const std::size_t nblocks = (n + kBlock - 1) / kBlock;
   // The threads' shares of the blocks: thread t takes the blocks that begin in its
   // range of the engine's partition (NeighborScratch::parts), for every phase below,
@@ -957,11 +969,6 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     auto record = [&](std::size_t i, std::size_t first, std::int32_t c, std::int32_t below, std::uint64_t later,
                       std::uint64_t farbits) __attribute__((always_inline)) {
       auto* it = out.items.data() + first;
-      if (rank_inc) {  // the ids alone: the partners' rank searches read half the lines
-        if (out.ids.size() < used) out.ids.resize(out.items.size());
-        std::int32_t* ids = out.ids.data() + first;
-        for (std::int32_t e = 0; e < c; ++e) ids[e] = it[e].first;
-      }
       // The pairs this particle owns: partners in later slots.
       std::int32_t own = c - below;  // by id: the items from `below` on (no mask needed)
       if (by_slot) {
@@ -989,6 +996,16 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       entries += c;
       pairs += own;
     };
+    // Several threads: the ids alone, beside the items (what the partners' rank searches
+    // read: half the lines), written by the sorts from their registers. Copied from the
+    // sorted run instead, each 32-bit load of a lane that the sort's 512-bit store had
+    // just written waited for that store: the two-thread build's candidate pass took
+    // 1.5x the CPU time of the one-thread pass.
+    auto ids_at = [&](std::size_t first) -> std::int32_t* {
+      if (!rank_inc) return nullptr;
+      if (out.ids.size() < out.items.size()) out.ids.resize(out.items.size());
+      return out.ids.data() + first;
+    };
     auto collect = [&](std::size_t i) __attribute__((always_inline)) {
       if (split) collect_partners<true>(se, s, p, i, out.items, used);
       else collect_partners<false>(se, s, p, i, out.items, used);
@@ -1004,16 +1021,18 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       std::int32_t below[2];
       std::uint64_t later[2] = {0, 0}, farbits[2] = {0, 0};
       std::pair<std::int32_t, std::int32_t>* const it[2] = {out.items.data() + f0, out.items.data() + f1};
+      std::int32_t* ids0 = ids_at(f0);
+      std::int32_t* const ids[2] = {ids0, ids0 ? ids0 + (f1 - f0) : nullptr};
       if (c0 <= 8 && c1 <= 8) {
         const unsigned cnt[2] = {static_cast<unsigned>(c0), static_cast<unsigned>(c1)};
         const std::int32_t me[2] = {static_cast<std::int32_t>(s.id[i]), static_cast<std::int32_t>(s.id[i + 1])};
         const std::int32_t at[2] = {static_cast<std::int32_t>(i), static_cast<std::int32_t>(i + 1)};
-        if (split) sort_two_in_registers<true>(it, cnt, me, at, below, later, farbits);
-        else sort_two_in_registers<false>(it, cnt, me, at, below, later, farbits);
+        if (split) sort_two_in_registers<true>(it, cnt, me, at, below, later, farbits, ids);
+        else sort_two_in_registers<false>(it, cnt, me, at, below, later, farbits, ids);
       } else {
         for (unsigned r = 0; r < 2; ++r) {
           const std::int32_t c = r == 0 ? c0 : c1;
-          below[r] = sort_by_id(it[r], it[r] + c, static_cast<std::int32_t>(s.id[i + r]), keys16, static_cast<std::int32_t>(i + r), later[r], split, farbits[r]);
+          below[r] = sort_by_id(it[r], it[r] + c, static_cast<std::int32_t>(s.id[i + r]), keys16, static_cast<std::int32_t>(i + r), later[r], split, farbits[r], ids[r]);
         }
       }
       record(i, f0, c0, below[0], later[0], farbits[0]);
@@ -1040,7 +1059,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
       std::uint64_t later = 0, farbits = 0;
-      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later, split, farbits);
+      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later, split, farbits, ids_at(first));
       record(i, first, c, below, later, farbits);
     }
     out.entries = entries;
