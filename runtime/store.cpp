@@ -8,6 +8,7 @@
 #include <tbb/task_arena.h>
 
 #include <algorithm>
+#include <bit>
 #include <cstdint>
 #include <iterator>
 #include <stdexcept>
@@ -69,10 +70,14 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
   // In place, cycle by cycle (new slot k takes old slot order[k]): no array is allocated
   // or zero-filled (fresh copies of the 19 arrays were 60% of a re-sort's permutation on
   // one thread), and each step of a cycle moves a slot's values in every array at once,
-  // so the walk's dependent loads of `order` are shared by all of them. A cycle within
-  // one thread's range of `parts` is moved by that thread (it then writes the slots it
-  // advances, as the steps' phases do); those that cross ranges (few, but they can be long:
-  // 214 in the 62 re-sorts of a 6 ms two-thread paper-mono-soft run) afterwards by this one.
+  // so the walk's dependent loads of `order` are shared by all of them. Each slot is
+  // written by the thread whose range of `parts` holds it (it then writes the slots it
+  // advances, as the steps' phases do): a cycle within one range by that thread, and a
+  // cycle that crosses ranges in pieces, each a run of its slots in one range, moved by
+  // that range's thread after the first value of every piece has been saved (a piece's
+  // last slot takes the next piece's first value). While a bed falls such cycles hold
+  // most slots (a 15 ms two-thread paper-mono-soft run from the comparison's state: 3650
+  // of 5000 per re-sort), and moved by one thread they were 70% of its re-sorts' time.
   avec<double>* doubles[] = {&x,  &y,  &vx,    &vy,    &theta, &omega, &fx,           &fy,           &tq,           &r,
                              &m,  &inv_m, &inv_I, &x_ref, &y_ref, &wall_delta[0], &wall_delta[1], &wall_delta[2], &wall_delta[3]};
   constexpr std::size_t kMax = std::size(doubles);
@@ -89,13 +94,17 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
     while (t + 1 < T && k >= ranges[t + 1]) ++t;
     return t;
   };
-  // The cycles' first slots, per range (index T: the cycles that cross ranges).
-  std::vector<std::vector<std::size_t>> starts(T + 1);
+  // The cycles' first slots, per range; the cycles that cross ranges as their walks
+  // (`walk`, cycle c at [cyc[c], cyc[c + 1])) and their pieces (per range: the first
+  // index in `walk` of each piece, and its end).
+  std::vector<std::vector<std::size_t>> starts(T);
   std::vector<std::uint8_t> seen(n, 0);
+  std::vector<std::size_t> walk, cyc{0};
   for (std::size_t k = 0; k < n; ++k) {
     if (seen[k] || static_cast<std::size_t>(order[k]) == k) continue;
     const std::size_t t0 = range_of(k);
     bool inside = true;
+    const std::size_t w0 = walk.size();
     std::size_t j = k, len = 0;
     do {
       // A walk longer than n, or off the slots, means `order` is no permutation (a
@@ -104,9 +113,15 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
         throw std::invalid_argument("ParticleStore::permute: the order is not a permutation of the slots");
       seen[j] = 1;
       inside = inside && range_of(j) == t0;
+      if (T > 1) walk.push_back(j);  // one thread: every cycle is within its range
       j = static_cast<std::size_t>(order[j]);
     } while (j != k);
-    starts[inside ? t0 : T].push_back(k);
+    if (inside) {
+      walk.resize(w0);
+      starts[t0].push_back(k);
+    } else {
+      cyc.push_back(walk.size());
+    }
   }
   auto cycle = [&](std::size_t k0) {
     double first[kMax];
@@ -123,10 +138,45 @@ void ParticleStore::permute(const std::vector<std::int32_t>& order, const std::v
     for (std::size_t a = 0; a < na; ++a) arr[a][k] = first[a];
     ids[k] = first_id;
   };
+  // Pieces: maximal runs of a crossing cycle's walk in one range. Piece p covers walk
+  // [pb[p], pe[p]); its slots take the values of the slots after them in the walk, and
+  // its last slot the saved first value of the next piece of its cycle (`next`).
+  std::vector<std::size_t> pb, pe, next;
+  std::vector<std::vector<std::size_t>> pieces(T);
+  for (std::size_t c = 0; c + 1 < cyc.size(); ++c) {
+    const std::size_t p0 = pb.size();
+    for (std::size_t w = cyc[c]; w < cyc[c + 1];) {
+      const std::size_t t = range_of(walk[w]);
+      std::size_t e = w + 1;
+      while (e < cyc[c + 1] && range_of(walk[e]) == t) ++e;
+      pieces[t].push_back(pb.size());
+      pb.push_back(w);
+      pe.push_back(e);
+      next.push_back(pb.size());
+      w = e;
+    }
+    next.back() = p0;  // the cycle's last piece hands on to its first
+  }
+  std::vector<double> saved(pb.size() * (na + 1));  // each piece's first values, then its id (as bits)
+  for (std::size_t q = 0; q < pb.size(); ++q) {
+    const std::size_t k = walk[pb[q]];
+    for (std::size_t a = 0; a < na; ++a) saved[q * (na + 1) + a] = arr[a][k];
+    saved[q * (na + 1) + na] = std::bit_cast<double>(ids[k]);
+  }
   for_each_thread(T, [&](std::size_t t) {
     for (const std::size_t k0 : starts[t]) cycle(k0);
+    for (const std::size_t q : pieces[t]) {
+      for (std::size_t w = pb[q]; w + 1 < pe[q]; ++w) {
+        const std::size_t k = walk[w], src = walk[w + 1];
+        for (std::size_t a = 0; a < na; ++a) arr[a][k] = arr[a][src];
+        ids[k] = ids[src];
+      }
+      const std::size_t k = walk[pe[q] - 1];
+      const double* v = saved.data() + next[q] * (na + 1);
+      for (std::size_t a = 0; a < na; ++a) arr[a][k] = v[a];
+      ids[k] = std::bit_cast<std::int64_t>(v[na]);
+    }
   });
-  for (const std::size_t k0 : starts[T]) cycle(k0);
   for (std::size_t k = 0; k < n; ++k) slot_of_id[static_cast<std::size_t>(id[k])] = static_cast<std::int32_t>(k);
   refresh_records(parts);
 }

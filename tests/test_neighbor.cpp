@@ -717,8 +717,8 @@ TEST(Neighbor, MortonOrderOfWideIdsIsThatOfTheirOrder) {
   EXPECT_EQ(morton_order(w, p), narrow);
 }
 
-// The in-place permutation (cycle by cycle, each thread the cycles inside its range,
-// then the ones that cross) moves every array as a plain copy new[k] = old[order[k]]
+// The in-place permutation (cycle by cycle, each thread the cycles inside its range and
+// its pieces of the ones that cross) moves every array as a plain copy new[k] = old[order[k]]
 // does: on one and two threads, with an even split and a skewed one, for a scrambled
 // order (cycles across the ranges), a nearly sorted one (short local cycles) and the
 // identity.
