@@ -378,6 +378,41 @@ inline void collect_partners(const Search& se, const ParticleStore& s, const Lis
   }
 }
 
+// A phase's split of the blocks among T threads, by the shares `frac` (thread t's
+// fraction of the blocks; even where `frac` has another size, which it is then set to):
+// thread t takes blocks [split[t], split[t + 1]).
+std::vector<std::size_t> measured_split(std::vector<double>& frac, std::size_t T, std::size_t nblocks) {
+  if (frac.size() != T) frac.assign(T, 1.0 / static_cast<double>(T));
+  std::vector<std::size_t> split(T + 1, nblocks);
+  split[0] = 0;
+  double acc = 0;
+  for (std::size_t t = 1; t < T; ++t) {
+    acc += frac[t - 1];
+    split[t] = std::max(split[t - 1], std::min(nblocks, static_cast<std::size_t>(std::llround(acc * static_cast<double>(nblocks)))));
+  }
+  return split;
+}
+
+// After the phase: blocks per second of each thread (`secs`: its busy time), and the
+// shares that would have ended together; `frac` goes half of the way there (the costs
+// are noisy and move with the bed). A thread left without blocks has no time to go by:
+// then half-way back to an even split, so that no share stays at zero once it got there.
+void adapt_split(std::vector<double>& frac, const std::vector<std::size_t>& split, const std::vector<double>& secs) {
+  const std::size_t T = frac.size();
+  if (T < 2) return;
+  std::vector<double> speed(T, 0.0);
+  double sum = 0;
+  bool ok = true;
+  for (std::size_t t = 0; t < T; ++t) {
+    const auto nb = static_cast<double>(split[t + 1] - split[t]);
+    ok = ok && nb > 0 && secs[t] > 0;
+    speed[t] = ok ? nb / secs[t] : 0.0;
+    sum += speed[t];
+  }
+  for (std::size_t t = 0; t < T; ++t)
+    frac[t] = 0.5 * frac[t] + 0.5 * (ok && sum > 0 ? speed[t] / sum : 1.0 / static_cast<double>(T));
+}
+
 inline bool listed(const ParticleStore& s, const ListPolicy& p, std::size_t i, std::size_t j) {
   const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
   const double c = pair_cut(p, s.r[i] + s.r[j]);
@@ -919,17 +954,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // balances (while the bed falls, the thread with the dilute top had 60% of the disks).
   // Each thread's share follows its measured time per block in the previous builds
   // (both the region's density and the vCPU's speed), from an even split.
-  auto& frac = scratch.cand_frac;  // thread t's share of the blocks
-  if (frac.size() != T) frac.assign(T, 1.0 / static_cast<double>(T));
-  std::vector<std::size_t> cshare(T + 1, nblocks);
-  cshare[0] = 0;
-  {
-    double acc = 0;
-    for (std::size_t t = 1; t < T; ++t) {
-      acc += frac[t - 1];
-      cshare[t] = std::max(cshare[t - 1], std::min(nblocks, static_cast<std::size_t>(std::llround(acc * static_cast<double>(nblocks)))));
-    }
-  }
+  const std::vector<std::size_t> cshare = measured_split(scratch.cand_frac, T, nblocks);
   std::vector<double> cand_s(T, 0.0);
   // Several threads fill the partner-owned entries by rank (below), one thread by a visit.
   const bool rank_inc = T > 1;
@@ -1068,23 +1093,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
    }
    cand_s[t] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_cand).count();
   });
-  if (T > 1) {
-    // Blocks per second of each thread, and the shares that would have ended together;
-    // half of the way there (the costs are noisy and move with the bed).
-    std::vector<double> speed(T, 0.0);
-    double sum = 0;
-    bool ok = true;
-    for (std::size_t t = 0; t < T; ++t) {
-      const auto nb = static_cast<double>(cshare[t + 1] - cshare[t]);
-      ok = ok && nb > 0 && cand_s[t] > 0;
-      speed[t] = ok ? nb / cand_s[t] : 0.0;
-      sum += speed[t];
-    }
-    // A thread left without blocks has no time to go by: then half-way back to an even
-    // split, so that no share stays at zero once it got there.
-    for (std::size_t t = 0; t < T; ++t)
-      frac[t] = 0.5 * frac[t] + 0.5 * (ok && sum > 0 ? speed[t] / sum : 1.0 / static_cast<double>(T));
-  }
+  adapt_split(scratch.cand_frac, cshare, cand_s);
 
   // Offsets: full list and owned pairs. The blocks' bases are a prefix sum over the few
   // blocks; within a block, in parallel.
@@ -1232,6 +1241,15 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     }
     visit();
   }
+  // The fill's own split of the blocks, as the candidate pass's: its cost goes by the
+  // particles more than the step partition's weights (the thread with the dilute top
+  // took 1.3x the other's time on the step's ranges); it starts from those ranges.
+  if (scratch.fill_frac.size() != T && T > 1) {
+    scratch.fill_frac.assign(T, 0.0);
+    for (std::size_t t = 0; t < T; ++t) scratch.fill_frac[t] = static_cast<double>(share[t + 1] - share[t]) / static_cast<double>(std::max<std::size_t>(1, nblocks));
+  }
+  const std::vector<std::size_t> fshare = T > 1 ? measured_split(scratch.fill_frac, T, nblocks) : share;
+  std::vector<double> fill_s(T, 0.0);
   // One instantiation per owner rule, thread mode and carry (and for the slot rule's
   // carry, re-sort or not), so that none of them is tested per entry (whole 6 ms runs on
   // one thread: the neighbour phase 0.93-0.95 of the run-time flags', with the carry's
@@ -1243,7 +1261,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
            if constexpr (Moved) return static_cast<std::size_t>(ord[k]);
            else return k;
          };
-         for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
+         for (std::size_t b = fshare[t]; b < fshare[t + 1]; ++b) {
           const BlockOut& in = blocks[b];
           const std::size_t i0 = b * kBlock;
           for (std::size_t k = 0; k < in.nown.size(); ++k) {
@@ -1324,6 +1342,12 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
          }
   };
   per_thread([&](std::size_t t) {
+    const auto t_fill = std::chrono::steady_clock::now();
+    struct Timed {  // the thread's busy time, however the instantiation below returns
+      std::chrono::steady_clock::time_point t0;
+      double& out;
+      ~Timed() { out = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); }
+    } timed{t_fill, fill_s[t]};
     auto go = [&]<bool BySlot, bool RankInc>() {
       if (!carry) fill.template operator()<BySlot, RankInc, false, false>(t);
       else if constexpr (BySlot) {
@@ -1341,6 +1365,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       else go.template operator()<false, false>();
     }
   });
+  if (T > 1) adapt_split(scratch.fill_frac, fshare, fill_s);
   // The finish pass's lane tables (NeighborList::lane_off): a block's steps are its
   // largest count; each thread fills the blocks of 8 within its blocks of kBlock. Only
   // the AVX-512 finish pass reads them, so other targets do not build them.

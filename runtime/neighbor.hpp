@@ -166,6 +166,7 @@ struct NeighborScratch {
   std::vector<std::int64_t> ebase, pbase, fbase;  // per block: first full-list entry, first near pair, first far pair
   std::vector<std::int32_t> pos;  // the one-thread visit's next free pair per owner (split: near and far, side by side)
   std::vector<double> cand_frac;  // per thread, its share of the candidate pass's blocks (adapted to the measured times)
+  std::vector<double> fill_frac;  // the same for the fill of the lists (several threads)
   // Per-thread ranges of slots, one per thread of the calling arena (t's range is
   // [parts[t], parts[t + 1])): the engine's step partition (Simulation::update_parts).
   // Each phase of the build then gives thread t the particles of its range, so the

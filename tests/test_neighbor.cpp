@@ -244,8 +244,8 @@ TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
 
 // One thread writes the partner-owned entries in a serial visit by id, several threads
 // by each owner's rank in its partner's list, and each thread builds the blocks of its
-// own range (NeighborScratch::parts), its candidates by a split of its own
-// (NeighborScratch::cand_frac). Whatever the splits, the list, the carried history and the
+// own range (NeighborScratch::parts), its candidates and its fill by splits of their own
+// (NeighborScratch::cand_frac, fill_frac). Whatever the splits, the list, the carried history and the
 // store come out the same to the bit: builds in arenas of 1 and 2 threads, with partition
 // hints and candidate splits that fit, that are skewed, and that are stale (the wrong size).
 TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
@@ -268,6 +268,7 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
           NeighborScratch scratch;
           scratch.parts = hint;
           scratch.cand_frac = cand_frac;
+          scratch.fill_frac = cand_frac;  // the fill's split likewise (NeighborScratch::fill_frac)
           tbb::task_arena arena(threads);
           arena.execute([&] {
             rebuild_neighbors(b.s, b.l, p, false, scratch);
