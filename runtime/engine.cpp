@@ -314,7 +314,7 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
     for (std::size_t e = e0; e < e1; ++e) {
       if (list_.inc[e] & 1) continue;  // the partner has the smaller id
       const double d = list_.entry_delta(e);
-      if (d != 0.0) st.history.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.j[e])], d});
+      if (d != 0.0) st.history.push_back({s.id[i], s.id[list_.partner(e)], d});
     }
   }
   return st;
@@ -783,7 +783,7 @@ void Simulation::fail_non_finite() {
   // Coincident centres give an undefined contact normal: name them if that is the cause.
   for (std::size_t i = 0; i < s.n; ++i)
     for (auto k = static_cast<std::size_t>(list_.start[i]); k < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++k) {
-      const auto j = static_cast<std::size_t>(list_.j[k]);
+      const std::size_t j = list_.partner(k);
       if (s.id[j] > s.id[i] && s.x_ref[j] == s.x_ref[i] && s.y_ref[j] == s.y_ref[i]) {
         m << "; particles " << s.id[i] << " and " << s.id[j] << " had coincident centres";
         throw SimulationError(m.str(), {"coincident_centres", steps_, time(), {s.id[i], s.id[j]},
@@ -800,7 +800,7 @@ double Simulation::max_relative_overlap() const {
   double worst = 0.0;
   for (std::size_t i = 0; i < s.n; ++i)
     for (auto k = static_cast<std::size_t>(list_.start[i]); k < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++k) {
-      const auto j = static_cast<std::size_t>(list_.j[k]);
+      const std::size_t j = list_.partner(k);
       const double dx = s.x[j] - s.x[i], dy = s.y[j] - s.y[i];
       const double xi = s.r[i] + s.r[j] - std::sqrt(dx * dx + dy * dy);
       worst = std::max(worst, xi / std::min(s.r[i], s.r[j]));
@@ -1060,7 +1060,7 @@ std::vector<Simulation::HistoryEntry> Simulation::pair_history() const {
   for (std::size_t k = 0; k < s.n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
     for (auto e = static_cast<std::size_t>(list_.start[i]); e < static_cast<std::size_t>(list_.start[i] + list_.count[i]); ++e)
-      if (list_.entry_delta(e) != 0.0) out.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.j[e])], list_.entry_delta(e)});
+      if (list_.entry_delta(e) != 0.0) out.push_back({s.id[i], s.id[list_.partner(e)], list_.entry_delta(e)});
   }
   return out;  // ascending (a, b): ids in order, partners sorted by id within a particle
 }
@@ -1121,7 +1121,7 @@ std::size_t Simulation::memory_bytes() const {
     t += b(*v);
   t += b(s.rec) + b(s.id) + b(s.slot_of_id);
   const NeighborList& l = list_;
-  t += b(l.start) + b(l.count) + b(l.j) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_far) + b(l.lane_start);
+  t += b(l.start) + b(l.count) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_far) + b(l.lane_start);
   const NeighborScratch& c = scratch_;
   t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
        b(c.fbase) + b(c.pos);

@@ -1144,7 +1144,6 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   const std::size_t npad = (npairs + Wd - 1) / Wd * Wd;
   // Every element of these is written below (or, for pres, never read unwritten), so
   // they are resized, not filled.
-  list.j.resize(total);
   list.inc.resize(total);
   list.pi.resize(npad);
   list.pj.resize(npad);
@@ -1272,7 +1271,6 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             const auto below = static_cast<std::size_t>(in.below[k]);
             const auto me = static_cast<std::int32_t>(s.id[i]);
             const auto si = static_cast<std::int32_t>(i);
-            for (std::size_t e = 0; e < cnt; ++e) list.j[base + e] = slot_of(it[e].second);
             std::size_t q = static_cast<std::size_t>(list.pair_start[i]);
             std::size_t qf = split ? far_q0 + static_cast<std::size_t>(list.far_start[i]) : 0;
             // Carry: the old owner is this particle (by id: its owned pairs are those with a

@@ -72,9 +72,8 @@ struct ListPolicy {
 
 struct NeighborList {
   // Full list.
-  std::vector<std::int32_t> start;  // n + 1 offsets into j/inc
+  std::vector<std::int32_t> start;  // n + 1 offsets into inc
   std::vector<std::int32_t> count;  // real (unpadded) entries per particle
-  avec<std::int32_t> j;             // partner slots
   avec<std::int32_t> inc;           // pair of each entry: 2 * pair + (1 if this particle is its pj side: the larger id)
   // Pair list. Where split (far_start not empty; ListPolicy::split_far), in two parts: the pairs that
   // may touch before the next build, [0, pairs()) in the owners' rows from pair_start,
@@ -121,6 +120,13 @@ struct NeighborList {
   std::size_t lanes_for = static_cast<std::size_t>(-1);
 
   std::size_t entries() const { return count.empty() ? 0 : static_cast<std::size_t>(start.back()); }
+  // The partner slot of full-list entry k: the other side of its pair. (Only the cold
+  // paths read it: state export, failure messages, tests; no kernel does, so the build
+  // keeps no array of partner slots.)
+  std::size_t partner(std::size_t k) const {
+    const auto v = static_cast<std::size_t>(inc[k]);
+    return static_cast<std::size_t>((v & 1) ? pi[v >> 1] : pj[v >> 1]);
+  }
   // The near pairs (all pairs where not split): the only ones with history or overlaps.
   std::size_t pairs() const { return pair_start.empty() ? 0 : static_cast<std::size_t>(pair_start.back()); }
   std::size_t far_pairs() const { return far_start.empty() ? 0 : static_cast<std::size_t>(far_start.back()); }

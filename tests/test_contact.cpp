@@ -561,11 +561,11 @@ TEST(ContactNewton, ThirdLawScalarAndSimd) {
   int contacts = 0, attracting = 0;
   for (std::size_t i = 0; i < n; ++i) {
     for (auto k = static_cast<std::size_t>(l0.start[i]); k < static_cast<std::size_t>(l0.start[i] + l0.count[i]); ++k) {
-      const auto j = static_cast<std::size_t>(l0.j[k]);
+      const std::size_t j = l0.partner(k);
       std::size_t kk = 0;
       bool found = false;
       for (auto q = static_cast<std::size_t>(l0.start[j]); q < static_cast<std::size_t>(l0.start[j] + l0.count[j]); ++q)
-        if (static_cast<std::size_t>(l0.j[q]) == i) {
+        if (l0.partner(q) == i) {
           kk = q;
           found = true;
         }

@@ -108,8 +108,9 @@ std::vector<std::vector<std::int32_t>> reference_neighbors(const ParticleStore& 
 }
 
 std::vector<std::int32_t> listed_partners(const NeighborList& l, std::size_t i) {
-  const auto b = l.start[i];
-  return {l.j.begin() + b, l.j.begin() + b + l.count[i]};
+  std::vector<std::int32_t> out;
+  for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) out.push_back(static_cast<std::int32_t>(l.partner(static_cast<std::size_t>(k))));
+  return out;
 }
 
 // Checks the list's layout and that it lists exactly `ref` for every particle.
@@ -117,8 +118,7 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
                         const std::vector<std::vector<std::int32_t>>& ref, const std::string& what, const ListPolicy& p) {
   ASSERT_EQ(l.start.size(), s.n + 1) << what;
   ASSERT_EQ(l.count.size(), s.n) << what;
-  ASSERT_EQ(l.j.size(), static_cast<std::size_t>(l.start.back())) << what;
-  ASSERT_EQ(l.inc.size(), l.j.size()) << what;
+  ASSERT_EQ(l.inc.size(), static_cast<std::size_t>(l.start.back())) << what;
   // Pair view: every listed pair exactly once, in the row of its owner (the smaller slot
   // or the smaller id, by the list's rule), its sides
   // (pi, pj) = (smaller id, larger id), and each full-list entry points at its pair from
@@ -144,7 +144,7 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
     for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
       const auto c = l.inc[static_cast<std::size_t>(k)];
       const auto q = static_cast<std::size_t>(c >> 1);
-      const auto partner = l.j[static_cast<std::size_t>(k)];
+      const auto partner = static_cast<std::int32_t>(l.partner(static_cast<std::size_t>(k)));
       const bool far = split && q >= l.far_q0;
       ASSERT_LT(q, far ? l.far_q0 + l.far_pairs() : l.pairs()) << what;
       const auto first = (c & 1) ? partner : static_cast<std::int32_t>(i);
@@ -294,7 +294,6 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
           EXPECT_EQ(got.l.count, ref.l.count) << what;
           EXPECT_EQ(got.l.pair_start, ref.l.pair_start) << what;
           EXPECT_EQ(got.l.partner_id, ref.l.partner_id) << what;
-          EXPECT_TRUE(std::equal(got.l.j.begin(), got.l.j.end(), ref.l.j.begin(), ref.l.j.end())) << what;
           EXPECT_TRUE(std::equal(got.l.inc.begin(), got.l.inc.end(), ref.l.inc.begin(), ref.l.inc.end())) << what;
           EXPECT_TRUE(std::equal(got.l.pi.begin(), got.l.pi.end(), ref.l.pi.begin(), ref.l.pi.end())) << what;
           EXPECT_TRUE(std::equal(got.l.pj.begin(), got.l.pj.end(), ref.l.pj.begin(), ref.l.pj.end())) << what;
@@ -835,7 +834,7 @@ std::vector<std::tuple<std::int64_t, std::int64_t, std::uint64_t>> history_by_id
   for (std::size_t i = 0; i < s.n; ++i)
     for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
       const double d = l.entry_delta(static_cast<std::size_t>(k));
-      if (d != 0.0) h.emplace_back(s.id[i], s.id[static_cast<std::size_t>(l.j[static_cast<std::size_t>(k)])], std::bit_cast<std::uint64_t>(d));
+      if (d != 0.0) h.emplace_back(s.id[i], s.id[l.partner(static_cast<std::size_t>(k))], std::bit_cast<std::uint64_t>(d));
     }
   std::sort(h.begin(), h.end());
   return h;
