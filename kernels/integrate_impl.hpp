@@ -4,6 +4,8 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <stdexcept>
 #include <string>
 #if defined(__AVX512F__)
@@ -14,6 +16,18 @@
 #include "kernels/pair_kernel.hpp"
 
 namespace dempack::kernels::detail {
+
+// Bit l set where byte l of `bytes` is not zero (eight disks' wall flags).
+inline unsigned flag_mask(std::uint64_t bytes) {
+#if defined(__AVX512BW__) && defined(__AVX512VL__)
+  const __m128i v = _mm_cvtsi64_si128(static_cast<long long>(bytes));
+  return static_cast<unsigned>(_mm_test_epi8_mask(v, v)) & 0xFFu;
+#else
+  unsigned m = 0;
+  for (unsigned l = 0; l < 8; ++l) m |= (((bytes >> (8 * l)) & 0xFFu) != 0 ? 1u : 0u) << l;
+  return m;
+#endif
+}
 
 template <class E, bool Gravity, bool Background, bool Split>
 Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::size_t end) {
@@ -40,6 +54,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   double* __restrict oms = s.omega.data();
   double* __restrict ths = s.theta.data();
   double* __restrict recs = s.rec.data();
+  std::uint8_t* __restrict wall_any = s.wall_any.data();
   const double* __restrict rs = s.r.data();
   const double* __restrict ms = s.m.data();
   const double* __restrict inv_ms = s.inv_m.data();
@@ -58,13 +73,13 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   const PairSumView view = pairs ? PairSumView(*p.pairs) : PairSumView();
   // Wall contacts of particle i (near: within r of a wall), added to its force and
   // torque in wall order; a particle that is not near only has its elongations reset.
-  // The record's flag says whether any elongation may be non-zero.
+  // The particle's flag (ParticleStore::wall_any) says whether any elongation may be
+  // non-zero.
   auto walls = [&](std::size_t i, bool near, double r, double x0, double y0, double vx0, double vy0, double rw,
                    double& fx, double& fy, double& tq) __attribute__((always_inline)) {
-    double* rec = recs + ParticleStore::kRec * i;
     if (!near) {
       for (int w = 0; w < nw; ++w) defs[w].delta[i] = 0.0;
-      rec[ParticleStore::kRecWall] = 0.0;
+      wall_any[i] = 0;
       return;
     }
     for (int w = 0; w < nw; ++w) {
@@ -81,7 +96,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
         delta = 0.0;
       }
     }
-    rec[ParticleStore::kRecWall] = ParticleStore::wall_flag(s, i);
+    wall_any[i] = ParticleStore::wall_flag(s, i);
   };
   // Guard: a wall overlap beyond the bound at the *new* position (x, y).
   auto over_wall = [&](double r, double x, double y) __attribute__((always_inline)) {
@@ -141,8 +156,6 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     const __m512d vwidth = _mm512_set1_pd(width), vheight = _mm512_set1_pd(height);
     const __m512d vg = _mm512_set1_pd(g), vgamma_b = _mm512_set1_pd(gamma_b);
     const __m512d zero = _mm512_setzero_pd();
-    constexpr auto K = static_cast<long long>(ParticleStore::kRec);
-    const __m512i stride = _mm512_setr_epi64(0, K, 2 * K, 3 * K, 4 * K, 5 * K, 6 * K, 7 * K);
     __m512d m1 = zero, m2 = zero;
     __m512d bx0 = _mm512_set1_pd(1e300), bx1 = _mm512_set1_pd(-1e300), by0 = bx0, by1 = bx1;
     __mmask8 vbad = 0;
@@ -174,8 +187,10 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       const __m512d wr = _mm512_sub_pd(vwidth, r), hr = _mm512_sub_pd(vheight, r);
       const __mmask8 near = _mm512_cmp_pd_mask(x0, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(x0, wr, _CMP_GT_OQ) |
                             _mm512_cmp_pd_mask(y0, r, _CMP_LT_OQ) | _mm512_cmp_pd_mask(y0, hr, _CMP_GT_OQ);
-      const __m512d flag = _mm512_i64gather_pd(stride, recs + ParticleStore::kRec * i + ParticleStore::kRecWall, 8);
-      const auto todo = static_cast<unsigned>(near | _mm512_cmp_pd_mask(flag, zero, _CMP_NEQ_UQ));
+      // The 8 disks' wall flags: one 64-bit load of their bytes.
+      std::uint64_t flags8;
+      std::memcpy(&flags8, wall_any + i, 8);
+      const auto todo = static_cast<unsigned>(near) | flag_mask(flags8);
       for (unsigned t = todo; t != 0; t &= t - 1) {
         const auto l = static_cast<std::size_t>(__builtin_ctz(t));
         const std::size_t k = i + l;
@@ -219,8 +234,7 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
       f[ParticleStore::kRecVy] = vy;
       f[ParticleStore::kRecR] = r;
       f[ParticleStore::kRecM] = _mm512_loadu_pd(ms + i);
-      f[ParticleStore::kRecWall] =
-          todo ? _mm512_i64gather_pd(stride, recs + ParticleStore::kRec * i + ParticleStore::kRecWall, 8) : flag;
+      f[ParticleStore::kRecPad] = zero;
       if constexpr (E::rotation) {
         const __m512d tq = _mm512_load_pd(stq);
         const __m512d om = _mm512_add_pd(_mm512_loadu_pd(oms + i), _mm512_mul_pd(_mm512_mul_pd(tq, _mm512_loadu_pd(inv_Is + i)), vdtk));
@@ -281,12 +295,12 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
     }
     const double x0 = xs[i], y0 = ys[i], vx0 = vxs[i], vy0 = vys[i];
     const double rw = E::rotation ? r * oms[i] : 0.0;
-    double* rec = recs + ParticleStore::kRec * i;  // the pair kernel's copy, and the wall flag
+    double* rec = recs + ParticleStore::kRec * i;  // the pair kernel's copy
     // Most particles touch no wall: one test replaces the loop, which would only reset
     // their wall histories, and the record's flag says whether there is any to reset (so
     // that the four wall arrays are not written for every particle and step).
     const bool near = x0 < r || x0 > width - r || y0 < r || y0 > height - r;
-    if (near || rec[ParticleStore::kRecWall] != 0.0) walls(i, near, r, x0, y0, vx0, vy0, rw, fx, fy, tq);
+    if (near || wall_any[i] != 0) walls(i, near, r, x0, y0, vx0, vy0, rw, fx, fy, tq);
     if constexpr (Background) {
       fx -= gamma_b * vx0;
       fy -= gamma_b * vy0;

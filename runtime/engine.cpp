@@ -1119,7 +1119,7 @@ std::size_t Simulation::memory_bytes() const {
   for (const auto* v : {&s.x, &s.y, &s.vx, &s.vy, &s.theta, &s.omega, &s.fx, &s.fy, &s.tq, &s.r, &s.m, &s.inv_m, &s.inv_I,
                         &s.x_ref, &s.y_ref, &s.wall_delta[0], &s.wall_delta[1], &s.wall_delta[2], &s.wall_delta[3]})
     t += b(*v);
-  t += b(s.rec) + b(s.id) + b(s.slot_of_id);
+  t += b(s.rec) + b(s.wall_any) + b(s.id) + b(s.slot_of_id);
   const NeighborList& l = list_;
   t += b(l.start) + b(l.count) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_far) + b(l.lane_start);
   const NeighborScratch& c = scratch_;

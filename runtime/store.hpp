@@ -39,18 +39,24 @@ struct ParticleStore {
   // fields kRecX..kRecM. On AVX-512 the kernel loads a batch's 8 records and transposes
   // them, where it would gather 6-7 scattered fields per side. refresh_records() writes
   // them from the arrays (every list rebuild does); the finish pass then updates x, y, v
-  // and omega as it advances them. The eighth field, kRecWall, is the finish pass's own:
-  // 1 if some wall elongation of the particle may be non-zero (wall_flag), else 0.
+  // and omega as it advances them. The eighth field, kRecPad, is 0 (a record is one
+  // 64-byte line).
   // x, y and R lead, so that a kernel that needs only them (kernels::far_pair_kernel)
   // loads and transposes the records' first halves (simd::load_transpose4).
   static constexpr std::size_t kRec = 8;
-  enum RecField : std::size_t { kRecX = 0, kRecY, kRecR, kRecM, kRecVx, kRecVy, kRecOmega, kRecWall };
-  static double wall_flag(const ParticleStore& s, std::size_t i) {
+  enum RecField : std::size_t { kRecX = 0, kRecY, kRecR, kRecM, kRecVx, kRecVy, kRecOmega, kRecPad };
+  static std::uint8_t wall_flag(const ParticleStore& s, std::size_t i) {
     bool any = false;  // by bits: a -0.0 is reset to +0.0 like any other elongation
     for (const auto& w : s.wall_delta) any |= std::bit_cast<std::uint64_t>(w[i]) != 0;
-    return any ? 1.0 : 0.0;
+    return any ? 1 : 0;
   }
   avec<double> rec;
+  // The finish pass's own flags, one byte per slot (n + 1): 1 if some wall elongation
+  // of the particle may be non-zero (wall_flag), else 0, so that a disk away from the
+  // walls has its four elongations reset only once. Kept in the records' eighth field
+  // before, the AVX-512 pass gathered eight lines for them per eight disks.
+  // refresh_records() writes them, the finish pass keeps them.
+  avec<std::uint8_t> wall_any;
   std::vector<std::int64_t> id;
   std::vector<std::int32_t> slot_of_id;
 

@@ -779,7 +779,7 @@ TEST(ContactFinish, SimdBlocksMatchScalarLoopBitForBit) {
       const ParticleStore& s = a.s;
       const bool at_wall = s.x[i] < s.r[i] || s.x[i] > sc.width - s.r[i] || s.y[i] < s.r[i] || s.y[i] > sc.height - s.r[i];
       near += at_wall;
-      reset += !at_wall && s.rec[ParticleStore::kRec * i + ParticleStore::kRecWall] != 0.0;
+      reset += !at_wall && s.wall_any[i] != 0;
     }
     for (Copy* c : {&a, &b}) {  // the near part with the full kernel, the far part (split lists) with its own
       pair(c->s, c->l, c->p.law, 0, c->l.near_batches());

@@ -991,11 +991,12 @@ TEST(Records, MatchTheArraysAndFlagEveryWallHistory) {
       ASSERT_EQ(q[ParticleStore::kRecR], s.r[i]) << "slot " << i;
       ASSERT_EQ(q[ParticleStore::kRecM], s.m[i]) << "slot " << i;
       if (i == s.n) continue;
-      const bool any = ParticleStore::wall_flag(s, i) != 0.0;
+      const bool any = ParticleStore::wall_flag(s, i) != 0;
+      ASSERT_EQ(q[ParticleStore::kRecPad], 0.0) << "slot " << i;
       if (any) {
-        ASSERT_EQ(q[ParticleStore::kRecWall], 1.0) << "slot " << i << " has a wall history but no flag";
+        ASSERT_EQ(s.wall_any[i], 1) << "slot " << i << " has a wall history but no flag";
       }
-      flagged += q[ParticleStore::kRecWall] != 0.0;
+      flagged += s.wall_any[i] != 0;
       wall_contacts += any;
     }
   }
