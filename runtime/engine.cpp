@@ -876,9 +876,10 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
           for (std::size_t bt = r.begin(); bt != r.end(); ++bt) {
             const std::size_t k = bt * W;
             const auto live = static_cast<__mmask8>(np - k >= W ? 0xFFu : (1u << (np - k)) - 1u);
-            simd::Vd a[8], c[8];
-            simd::load_transpose8(rec, list_.pi.data() + k, a);
-            simd::load_transpose8(rec, list_.pj.data() + k, c);
+            static_assert(ParticleStore::kRecX < 4 && ParticleStore::kRecY < 4 && ParticleStore::kRecR < 4);
+            simd::Vd a[4], c[4];  // x, y and R lead the records: their first halves suffice
+            simd::load_transpose4(rec, list_.pi.data() + k, a);
+            simd::load_transpose4(rec, list_.pj.data() + k, c);
             const __m512d dx = _mm512_sub_pd(c[ParticleStore::kRecX], a[ParticleStore::kRecX]);
             const __m512d dy = _mm512_sub_pd(c[ParticleStore::kRecY], a[ParticleStore::kRecY]);
             const __m512d ri = a[ParticleStore::kRecR], rj = c[ParticleStore::kRecR];
@@ -889,10 +890,18 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
             // root and the division (half the batches or more in the paper's beds). With the
             // walls' test below, this scan after each build went 40 -> 20 us (paper-mono-hard)
             // and 113 -> 89 us (paper-mono-soft-eps10, comparison states at 10 ms).
+            // And a lane whose pair cannot reach its best so far (ratio >= best needs
+            // d <= R_i + R_j - best min(R_i, R_j), here with a margin of 1e-12 (R_i +
+            // R_j) far above the rounding) skips them too: once the lanes' bests have
+            // grown, most batches with a contact do. With the records' half loads
+            // above, the comparison's mono-soft run's neighbour phase 0.985 (0.993 with
+            // the half loads alone; alternating, 4/4).
             const __m512d rs = _mm512_add_pd(ri, rj);
-            if (_mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(_mm512_mul_pd(rs, rs), _mm512_set1_pd(1.0 + 1e-12)), _CMP_GT_OQ) ==
-                live)
-              continue;
+            const __m512d reach = _mm512_add_pd(_mm512_sub_pd(rs, _mm512_mul_pd(best, _mm512_min_pd(ri, rj))),
+                                                _mm512_mul_pd(rs, _mm512_set1_pd(1e-12)));
+            const __mmask8 can = _mm512_mask_cmp_pd_mask(live, reach, _mm512_setzero_pd(), _CMP_GT_OQ) &
+                                 _mm512_mask_cmp_pd_mask(live, d2, _mm512_mul_pd(reach, reach), _CMP_LE_OQ);
+            if (can == 0) continue;
             const __m512d d = _mm512_sqrt_pd(d2);
             __m512d ratio = _mm512_div_pd(_mm512_sub_pd(_mm512_add_pd(ri, rj), d), _mm512_min_pd(ri, rj));
             ratio = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(d, _mm512_setzero_pd(), _CMP_EQ_OQ), ratio, _mm512_set1_pd(2.0));
