@@ -67,13 +67,7 @@ void ParticleStore::refresh_records(const std::vector<std::size_t>& parts) {
     }
     // The flags in a loop of their own: one with the records' double stores and these
     // byte stores took 18% longer than the two (perf, BM_NeighborBuild/0).
-    const double *w0 = wall_delta[0].data(), *w1 = wall_delta[1].data(), *w2 = wall_delta[2].data(), *w3 = wall_delta[3].data();
-    std::uint8_t* f = wall_any.data();
-    for (std::size_t i = ranges[t]; i < ranges[t + 1]; ++i)
-      f[i] = ((std::bit_cast<std::uint64_t>(w0[i]) | std::bit_cast<std::uint64_t>(w1[i]) | std::bit_cast<std::uint64_t>(w2[i]) |
-               std::bit_cast<std::uint64_t>(w3[i])) != 0)
-                 ? 1
-                 : 0;
+    for (std::size_t i = ranges[t]; i < ranges[t + 1]; ++i) wall_any[i] = wall_flag(*this, i);
   });
 }
 
