@@ -139,8 +139,16 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
     ASSERT_GE(l.pi.size(), l.far_q0 + l.far_pairs()) << what;
   }
   std::size_t real_entries = 0, far_seen = 0;
+  // Each side of each pair is named by exactly one full-list entry (the partners are
+  // derived from inc and the pair's sides, so this is what ties the two views together).
+  std::vector<std::uint8_t> side_seen(2 * l.pi.size(), 0);
   for (std::size_t i = 0; i < s.n; ++i) {
     real_entries += static_cast<std::size_t>(l.count[i]);
+    for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
+      const auto c = static_cast<std::size_t>(l.inc[static_cast<std::size_t>(k)]);
+      ASSERT_LT(c, side_seen.size()) << what;
+      ASSERT_EQ(side_seen[c]++, 0) << what << ": pair " << (c >> 1) << " side " << (c & 1) << " named twice";
+    }
     for (auto k = l.start[i]; k < l.start[i] + l.count[i]; ++k) {
       const auto c = l.inc[static_cast<std::size_t>(k)];
       const auto q = static_cast<std::size_t>(c >> 1);
