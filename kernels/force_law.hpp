@@ -62,18 +62,21 @@ struct PairForce {
   T ft;      // signed tangential component along t (torque on i is R_i ft)
 };
 
-// The attraction's force along n on i for a pair at d^2 with 1/d = inv_d (zero beyond
-// the cutoff). Without the shift (shift_k = 0) its term is skipped: fa - (+0) / rsum is
-// fa to the bit for every fa, -0 and NaN included, and the division is a fifth of the
-// attraction kernel's divider time.
+// The attraction's force along n on i, divided by d, for a pair at d^2 (zero beyond the
+// cutoff): the force on i is this times (dx, dy). F(d) n = F(d) (dx, dy) / d, and F(d) / d
+// holds only even powers of d, so the law needs one division (1 / d^2) and no square root
+// (with n as (dx, dy) / d it took a square root and two divisions, half the far pairs'
+// kernel: docs/performance.md, "Session 19"). The shifted
+// force subtracts F(r_c) / d = shift_k / (rsum d), which needs d itself: only when on.
 template <class T>
-inline T attraction_force(const LawParams& p, T d2, T inv_d, T rsum) {
-  const T s2 = T(p.sigma2_factor) * rsum * rsum / d2;
+inline T attraction_over_d(const LawParams& p, T d2, T rsum) {
+  const T inv_d2 = T(1.0) / d2;
+  const T s2 = T(p.sigma2_factor) * rsum * rsum * inv_d2;
   const T s6 = s2 * s2 * s2;
-  T fa = T(p.eps24) * s6 * (T(1.0) - T(2.0) * s6) * inv_d;
-  if (p.shift_k != 0.0) fa = fa - T(p.shift_k) / rsum;
+  T g = T(p.eps24) * s6 * (T(1.0) - T(2.0) * s6) * inv_d2;
+  if (p.shift_k != 0.0) g = g - T(p.shift_k) / (rsum * vsqrt(d2));
   const auto in_range = d2 < T(p.cut2_factor) * rsum * rsum;
-  return sel(in_range, fa, T(0.0));
+  return sel(in_range, g, T(0.0));
 }
 
 // Pair (i, j): dx = x_j - x_i, dv = v_i - v_j, rsum = R_i + R_j,
@@ -97,9 +100,7 @@ inline PairForce<T> pair_force(const LawParams& p, T dx, T dy, T dvx, T dvy, T r
     else gn = T(p.zeta2_sqrt_kn) * vsqrt(meff);
     fn = fn + gn * vn;
   }
-  T fnormal = sel(contact, -fn, T(0.0));  // along n, on i
-
-  if constexpr (E::attraction) fnormal = sel(contact, fnormal, attraction_force(p, d2, inv_d, rsum));
+  const T fnormal = sel(contact, -fn, T(0.0));  // along n, on i
 
   T ft = T(0.0);
   if constexpr (E::friction) {
@@ -118,7 +119,14 @@ inline PairForce<T> pair_force(const LawParams& p, T dx, T dy, T dvx, T dvy, T r
     (void)wsum;
   }
   (void)meff;
-  return {fnormal * nx - ft * ny, fnormal * ny + ft * nx, ft};
+  T fx = fnormal * nx - ft * ny, fy = fnormal * ny + ft * nx;
+  if constexpr (E::attraction) {
+    // Apart, the attraction alone (ft is +0 there): g (dx, dy), as apart_attraction_force.
+    const T g = attraction_over_d(p, d2, rsum);
+    fx = sel(contact, fx, g * dx);
+    fy = sel(contact, fy, g * dy);
+  }
+  return {fx, fy, ft};
 }
 
 // pair_force for a pair known to be apart (d >= R_i + R_j), with the attraction on: the
@@ -127,13 +135,8 @@ inline PairForce<T> pair_force(const LawParams& p, T dx, T dy, T dvx, T dvy, T r
 // zero, as pair_force leaves it.
 template <class T>
 inline PairForce<T> apart_attraction_force(const LawParams& p, T dx, T dy, T rsum) {
-  const T d2 = dx * dx + dy * dy;
-  const T d = vsqrt(d2);
-  const T inv_d = T(1.0) / d;
-  const T nx = dx * inv_d, ny = dy * inv_d;
-  const T fnormal = attraction_force(p, d2, inv_d, rsum);
-  const T ft = T(0.0);
-  return {fnormal * nx - ft * ny, fnormal * ny + ft * nx, ft};
+  const T g = attraction_over_d(p, dx * dx + dy * dy, rsum);
+  return {g * dx, g * dy, T(0.0)};
 }
 
 // Wall contact of a particle (scalar; four walls per particle at most).
