@@ -25,30 +25,54 @@ PairKernelFn select_pair_kernel(const PairKernelKey& key) {
   return nullptr;
 }
 
-bool far_pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p, std::size_t b0, std::size_t b1) {
+namespace {
+// The far kernel's loop, on locals: the parameters by value and the arrays through plain
+// pointers, so that the result stores cannot make the compiler reload them (or retest the
+// shift) for every batch; the shift's test, per batch in the law, was a sixth of the
+// kernel's samples.
+template <bool Shift>
+void far_batches(const ParticleStore& s, NeighborList& list, const LawParams& p, std::size_t b0, std::size_t b1) {
   using simd::Vd;
   constexpr std::size_t W = simd::W;
+  LawParams lp = p;
+  if constexpr (!Shift) lp.shift_k = 0.0;  // the law skips the shift's term on 0 (it is 0 here)
+  const std::int32_t* const pi = list.pi.data();
+  const std::int32_t* const pj = list.pj.data();
+  double* const res = list.pres.data() + 3 * list.far_q0;  // pair q's two doubles at 2 (q - far_q0)
+  const std::size_t q0 = list.far_q0;
+#if defined(__AVX512F__)
+  const double* const rec = s.rec.data();
+#else
+  const double *const X = s.x.data(), *const Y = s.y.data(), *const R = s.r.data();
+#endif
   for (std::size_t b = b0; b < b1; ++b) {
     const std::size_t k = b * W;
-    const std::int32_t* ii = list.pi.data() + k;
-    const std::int32_t* jj = list.pj.data() + k;
+    const std::int32_t* ii = pi + k;
+    const std::int32_t* jj = pj + k;
 #if defined(__AVX512F__)
     // The packed records' first halves, which hold x, y and R.
     static_assert(ParticleStore::kRecX < 4 && ParticleStore::kRecY < 4 && ParticleStore::kRecR < 4);
     Vd a[4], c[4];
-    simd::load_transpose4(s.rec.data(), ii, a);
-    simd::load_transpose4(s.rec.data(), jj, c);
+    simd::load_transpose4(rec, ii, a);
+    simd::load_transpose4(rec, jj, c);
     const Vd dx = c[ParticleStore::kRecX] - a[ParticleStore::kRecX];
     const Vd dy = c[ParticleStore::kRecY] - a[ParticleStore::kRecY];
     const Vd rs = a[ParticleStore::kRecR] + c[ParticleStore::kRecR];
 #else
-    const Vd dx = simd::gather(s.x.data(), jj) - simd::gather(s.x.data(), ii);
-    const Vd dy = simd::gather(s.y.data(), jj) - simd::gather(s.y.data(), ii);
-    const Vd rs = simd::gather(s.r.data(), ii) + simd::gather(s.r.data(), jj);
+    const Vd dx = simd::gather(X, jj) - simd::gather(X, ii);
+    const Vd dy = simd::gather(Y, jj) - simd::gather(Y, ii);
+    const Vd rs = simd::gather(R, ii) + simd::gather(R, jj);
 #endif
-    const auto f = apart_attraction_force(p, dx, dy, rs);
-    simd::store_interleaved2(list.pres.data() + list.res_of(k), f.fx, f.fy);  // two doubles per far pair (f.ft is +0.0)
+    const auto f = apart_attraction_force(lp, dx, dy, rs);
+    simd::store_interleaved2(res + 2 * (k - q0), f.fx, f.fy);  // two doubles per far pair (f.ft is +0.0)
   }
+}
+}  // namespace
+
+bool far_pair_kernel(const ParticleStore& s, NeighborList& list, const LawParams& p, std::size_t b0, std::size_t b1) {
+  if (b0 >= b1) return false;
+  if (p.shift_k != 0.0) far_batches<true>(s, list, p, b0, b1);
+  else far_batches<false>(s, list, p, b0, b1);
   return false;
 }
 
