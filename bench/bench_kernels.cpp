@@ -294,26 +294,33 @@ void BM_Gather(benchmark::State& st) {
                                                       benchmark::Counter::kIsRate);
 }
 
-// The divider's rate on the far pairs' law (kernels::far_pair_kernel): one square root
-// and two divisions per vector of 8, as the attraction's law takes them (1/d and
-// sigma^2 (R_i + R_j)^2 / d^2), over 16 independent vectors so that only the unit's
-// throughput limits; the multiplies between them cost a fraction of its time.
+// The divider's rate for the attraction's law, per vector of 8, over 16 independent
+// vectors so that only the unit's throughput limits (the multiplies between cost a
+// fraction of its time). /1: the law's one division, 1 / d^2 (since session 19: the
+// force is F(d)/d times (dx, dy)); /0: the square root and two divisions it took before
+// (1/d and sigma^2 (R_i + R_j)^2 / d^2).
 void BM_Divider(benchmark::State& st) {
+  const bool one_division = st.range(0) != 0;
   simd::Vd d2[16];
   for (int k = 0; k < 16; ++k) d2[k] = simd::Vd(1.0 + 0.01 * k);
   const simd::Vd one(1.0), c(0.7);
   for (auto _ : st) {
     for (int rep = 0; rep < 64; ++rep)
       for (int k = 0; k < 16; ++k) {
-        const simd::Vd inv_d = one / xsimd::sqrt(d2[k]);
-        const simd::Vd s2 = c / d2[k];
-        d2[k] = d2[k] + (inv_d * s2) * simd::Vd(1e-300);  // keeps the chain, changes nothing
+        if (one_division) {
+          const simd::Vd inv_d2 = one / d2[k];
+          d2[k] = d2[k] + (inv_d2 * c) * simd::Vd(1e-300);  // keeps the chain, changes nothing
+        } else {
+          const simd::Vd inv_d = one / xsimd::sqrt(d2[k]);
+          const simd::Vd s2 = c / d2[k];
+          d2[k] = d2[k] + (inv_d * s2) * simd::Vd(1e-300);
+        }
       }
     for (auto& v : d2) benchmark::DoNotOptimize(v);
   }
   st.counters["vectors_per_s"] = benchmark::Counter(static_cast<double>(st.iterations()) * 64.0 * 16.0, benchmark::Counter::kIsRate);
 }
-BENCHMARK(BM_Divider)->Unit(benchmark::kMicrosecond)->UseRealTime();
+BENCHMARK(BM_Divider)->Arg(1)->Arg(0)->Unit(benchmark::kMicrosecond)->UseRealTime();
 
 // The memory floor of the finish pass (docs/performance.md, session 8): per particle
 // it reads the 12 arrays the pass reads (x, y, v, omega, theta, R, m, 1/m, 1/I, the
