@@ -87,7 +87,7 @@ inline PairForce<T> pair_force(const LawParams& p, T dx, T dy, T dvx, T dvy, T r
                                T meff, T& delta) {
   const T d2 = dx * dx + dy * dy;
   const T d = vsqrt(d2);
-  const T inv_d = T(1.0) / d;
+  const T inv_d = d * (T(1.0) / d2);  // 1 / d, its division beside the square root instead of after it
   const T nx = dx * inv_d, ny = dy * inv_d;
   const T xi = rsum - d;
   const auto contact = xi > T(0.0);

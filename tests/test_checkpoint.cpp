@@ -48,7 +48,7 @@ TEST(CheckpointEngine, RestoredStateContinuesBitIdentically) {
   two.threads = 2;
   Simulation ref(sc, one);
   ref.run_steps(3000);
-  EXPECT_EQ(hash_hex(ref.state_hash()), "65f3193aec42085c") << "the golden run of tests/test_golden.cpp";
+  EXPECT_EQ(hash_hex(ref.state_hash()), "04d228ac20b50e80") << "the golden run of tests/test_golden.cpp";
   for (const int split : {1, 777, 1500, 2999}) {
     Simulation a(sc, two);
     a.run_steps(split);

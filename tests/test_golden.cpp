@@ -39,10 +39,10 @@ std::string run_hash(const Golden& g, int threads) {
 // contacts, friction history and (where on) attraction all act within 3000 steps.
 const Golden kGolden[] = {
     {"paper-poly-soft-eps10.toml",
-     {"particles.count=250", "box.width=\"100 um\"", "box.height=\"80 um\""}, 3000, "65f3193aec42085c"},
+     {"particles.count=250", "box.width=\"100 um\"", "box.height=\"80 um\""}, 3000, "04d228ac20b50e80"},
     {"paper-mono-hard.toml",
      {"particles.count=120", "box.width=\"60 um\"", "box.height=\"60 um\"", "contact.restitution=0.7"}, 3000,
-     "2293c8b954b52983"},
+     "1b8ae233175d15a4"},
 };
 
 }  // namespace
