@@ -99,7 +99,7 @@ struct SceneConfig {
 
   // [neighbor]
   double skin = 0.0;       // m; 0 = automatic (documented in ARCHITECTURE.md)
-  int sort_every = 4;      // Morton re-sort every this many list rebuilds (docs/performance.md, session 6)
+  int sort_every = 8;      // Morton re-sort every this many list rebuilds (docs/performance.md, sessions 6 and 19)
 
   // [analysis]
   double inner_margin = 0.0;  // m; 0 = automatic (4 * 2 R_max)

@@ -205,7 +205,7 @@ TEST_F(AccuracySweep, SkinAndSortRowsAreBitIdenticalToTheSceneRow) {
     EXPECT_EQ(r.same_as_scene, 1) << r.setting;
     EXPECT_EQ(r.divergence_vs_scene, 0.0) << r.setting << ": the knob's own effect is exactly zero";
   }
-  EXPECT_EQ(n, 7) << "4 skins and 3 sort intervals";
+  EXPECT_EQ(n, 8) << "4 skins and 4 sort intervals (1, 4, 16, never: the scene's 8 is not among them)";
   // The dt rows are different trajectories.
   for (const auto& r : report_->rows)
     if (r.knob == "dt" && !r.scene_row) {
