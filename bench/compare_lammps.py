@@ -14,8 +14,15 @@ and its LJ overlay also acts inside contact (dempack's attraction stops at conta
 Besides the loop table it prints where each engine's loop goes: LAMMPS's end-of-run
 sections (Pair, Neigh, Modify, ...) against dempack's phase times, and the list builds.
 
+Each repeat is another trajectory of the same scene: repeat r runs both engines with
+k_n x (1 + 1e-12 r). The bed is chaotic, so a change in the last bits of any force (a
+new rounding in a kernel, another compiler) changes the trajectory, and with it the
+number of list builds by up to +-5% (docs/performance.md, "Session 19"): one trajectory's
+time carries that lottery, and medians over several trajectories average it out.
+--same-trajectory runs every repeat from the unperturbed scene instead.
+
 Usage: bench/compare_lammps.py [--repeats 3] [--threads 1,2] [--scenes mono-soft,...]
-                                [--steps 15000] [--out out/compare]
+                                [--steps 15000] [--out out/compare] [--same-trajectory]
        bench/compare_lammps.py --render out/compare/compare.json [--plot phases.png] | --self-test
 """
 import argparse
@@ -50,8 +57,27 @@ def ensure_lammps():
     subprocess.run(["apt-get", "install", "-y", "-q", "lammps"], check=True, env=env)
 
 
-def run_lammps(scene, ranks, steps, workdir):
-    vars_ = SCENES[scene][0] + ["pstyle", "1", "steps", str(steps)]
+def scene_kn(scene):
+    """The scene's k_n (N/m), as its LAMMPS settings give it (the deck's default 1e11)."""
+    v = SCENES[scene][0]
+    return float(next((v[k + 1] for k in range(0, len(v), 2) if v[k] == "kn"), "1e11"))
+
+
+def repeat_kn(scene, r, same):
+    """Repeat r's k_n: the scene's, times (1 + 1e-12 r) unless every repeat is the same trajectory."""
+    return scene_kn(scene) if same else scene_kn(scene) * (1.0 + 1e-12 * r)
+
+
+def lammps_vars(scene, steps, kn=None):
+    """The deck's -var settings (name, value, ...) for a scene, with this repeat's k_n."""
+    v = SCENES[scene][0]
+    if kn is not None:  # in place of the scene's own
+        v = [x for k in range(0, len(v), 2) if v[k] != "kn" for x in v[k:k + 2]] + ["kn", repr(kn)]
+    return v + ["pstyle", "1", "steps", str(steps)]
+
+
+def run_lammps(scene, ranks, steps, workdir, kn=None):
+    vars_ = lammps_vars(scene, steps, kn)
     args = ["lmp", "-nocite", "-in", "in.paper-calibrated", "-log", "run.log", "-screen", "none"]
     for k in range(0, len(vars_), 2):
         args += ["-var", vars_[k], vars_[k + 1]]
@@ -85,8 +111,10 @@ def lammps_phases(log):
     return ph if {"Pair", "Neigh", "Modify"} <= ph.keys() else None
 
 
-def run_dempack(binary, scene, threads, steps, outdir):
+def run_dempack(binary, scene, threads, steps, outdir, kn=None):
     _, scene_file, sets, csv = SCENES[scene]
+    if kn is not None:
+        sets = list(sets) + [f"contact.kn={repr(kn)} N/m"]
     args = [binary, "run", os.path.join(ROOT, "scenes", scene_file), "--threads", str(threads), "--quiet",
             "--no-trajectory", "--out", outdir,
             "--set", f"particles.csv={os.path.join(PEERS, csv + '.csv')}",
@@ -342,6 +370,12 @@ def self_test():
     cols = [c.strip() for c in line.strip("|").split("|")]
     assert cols[3] == "4.2x" and cols[4] == "0.72 / 0.70" and cols[5] == "1.0x" and cols[7] == "4.6x", cols
     assert cols[8] == "0.21" and cols[9] == "1775 / 831", cols
+    # Each repeat's k_n: the scene's, then 1e-12 more per repeat, in both engines' settings.
+    assert repeat_kn("mono-hard", 0, False) == 1e12 and repeat_kn("mono-hard", 3, True) == 1e12
+    assert repeat_kn("poly-soft", 2, False) == 1e11 * (1 + 2e-12) != 1e11
+    v = lammps_vars("poly-hard", 100, repeat_kn("poly-hard", 1, False))
+    assert v.count("kn") == 1 and float(v[v.index("kn") + 1]) == 1e12 * (1 + 1e-12) and "poly.data" in v, v
+    assert lammps_vars("mono-soft", 100) == ["pstyle", "1", "steps", "100"]
     md_old, _ = render("header", ["mono-soft"], [1], times, {key: 5000}, 15000)  # files without phases
     assert "Where the loop goes" not in md_old
     try:
@@ -369,6 +403,8 @@ def main():
     ap.add_argument("--self-test", action="store_true", help="check the parsers and tables on a sample, run nothing")
     ap.add_argument("--plot", metavar="PNG", help="also draw each engine's loop by phase (default after a run: "
                     "OUT/compare_phases.png, if matplotlib is there)")
+    ap.add_argument("--same-trajectory", action="store_true",
+                    help="run every repeat from the unperturbed scene (default: repeat r with k_n x (1 + 1e-12 r))")
     a = ap.parse_args()
     if a.self_test:
         self_test()
@@ -402,10 +438,11 @@ def main():
     for r in range(a.repeats):
         for s in scenes:
             for t in threads:
-                lt, n, kept, lph = run_lammps(s, t, a.steps, work)
+                kn = repeat_kn(s, r, a.same_trajectory)
+                lt, n, kept, lph = run_lammps(s, t, a.steps, work, kn)
                 times.setdefault((s, t, "lammps"), []).append(lt)
                 phases.setdefault((s, t, "lammps"), []).append(lph)
-                dt, dn, outside, dthreads, dph = run_dempack(a.dempack, s, t, a.steps, os.path.join(work, "dempack"))
+                dt, dn, outside, dthreads, dph = run_dempack(a.dempack, s, t, a.steps, os.path.join(work, "dempack"), kn)
                 times.setdefault((s, t, "dempack"), []).append(dt)
                 phases.setdefault((s, t, "dempack"), []).append(dph)
                 info[(s, t)] = {"n": n, "lammps_final_n": kept, "dempack_outside": outside, "dempack_threads": dthreads}
@@ -423,7 +460,9 @@ def main():
     except (OSError, StopIteration):
         pass
     header = (f"Measured {time.strftime('%Y-%m-%d')} on {cpu or 'unknown CPU'} ({os.cpu_count()} cores, {machine}); "
-              f"{a.steps} steps, median of {a.repeats} alternating repeats.")
+              f"{a.steps} steps, median of {a.repeats} alternating repeats"
+              + (", every repeat the same trajectory." if a.same_trajectory else
+                 ", repeat r with k_n x (1 + 1e-12 r) in both engines (each repeat another trajectory)."))
     known = [round(v) for v in c2c if v is not None]
     if known:
         header += (f" Core-to-core round trip (BM_CoreToCore) before the first repeat and after each: "
@@ -439,7 +478,8 @@ def main():
         r.update(info[(r["scene"], r["threads_or_ranks"])])
     print(md)
     open(os.path.join(a.out, "compare.md"), "w").write(md)
-    json.dump({"header": header, "steps": a.steps, "rows": rows, "core_to_core_round_trip_ns": c2c, "two_cpu_ceiling": ceil,
+    json.dump({"header": header, "steps": a.steps, "same_trajectory": a.same_trajectory,
+               "kn_factor_per_repeat": [1.0 if a.same_trajectory else 1.0 + 1e-12 * r for r in range(a.repeats)], "rows": rows, "core_to_core_round_trip_ns": c2c, "two_cpu_ceiling": ceil,
                "raw": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in times.items()},
                "phases": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in phases.items()}},
               open(os.path.join(a.out, "compare.json"), "w"), indent=2)
