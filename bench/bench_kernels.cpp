@@ -171,14 +171,9 @@ void BM_NeighborBuild(benchmark::State& st) {
     ls.push_back(p.sim->neighbors());
   }
   ParticleStore& s = ss[0];
-  ListPolicy pol;
-  pol.attraction = p.sim->effects().attraction;
-  pol.cutoff_factor = p.scene.cutoff_factor;
-  pol.skin = p.sim->skin();
-  pol.width = p.scene.width;
-  pol.height = p.scene.height;
-  pol.r_max = p.scene.radius_max;
-  pol.own_by_slot = ls[0].by_slot;  // the engine's owner rule (by slot from 12000 disks on)
+  // The engine's own policy: its skin, owner rule (by slot from 12000 disks on) and
+  // layout (a far part with the attraction, a loose part without).
+  const ListPolicy pol = p.sim->list_policy();
   tbb::task_arena arena(static_cast<int>(env_or("DEMPACK_BENCH_THREADS", 1)));
   NeighborScratch scratch;  // as in the engine: buffers reused between builds
   std::size_t it = 0;

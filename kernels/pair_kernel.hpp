@@ -66,8 +66,9 @@ inline constexpr std::size_t kNotSplit = static_cast<std::size_t>(-1);
 struct PairSumView {
   const double* pres = nullptr;
   const std::int32_t *inc = nullptr, *start = nullptr, *count = nullptr, *pair_start = nullptr;
-  // Every entry through inc (the slot rule's sums), also for a split list under the id
-  // rule, whose owned pairs are in two parts: the same order and signs, so the same bits.
+  // Every entry through inc (the slot rule's sums), also for a split list or one with a
+  // loose part under the id rule, whose owned pairs are in two parts: the same order and
+  // signs, so the same bits.
   bool by_slot = false;
   // The lane tables (NeighborList::lane_off), or null where they are not current.
   const std::int32_t *lane_off = nullptr, *lane_start = nullptr;
@@ -80,7 +81,7 @@ struct PairSumView {
   PairSumView() = default;
   explicit PairSumView(const NeighborList& l)
       : pres(l.pres.data()), inc(l.inc.data()), start(l.start.data()), count(l.count.data()),
-        pair_start(l.pair_start.data()), by_slot(l.by_slot || l.split()),
+        pair_start(l.pair_start.data()), by_slot(l.by_slot || l.split() || l.has_loose()),
         far_q0(l.split() ? l.far_q0 : kNotSplit) {
     if (l.lanes_for == l.builds && !l.lane_start.empty()) {
       lane_off = l.lane_off.data();

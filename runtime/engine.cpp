@@ -181,6 +181,10 @@ void Simulation::setup(const std::vector<ParticleInit>& init) {
   policy_.height = scene_.height;
   policy_.r_max = rmax;
   policy_.split_far = opt_.split_far;
+  // Contact beds: the pairs apart by more than a tenth of the skin at the build in a part
+  // of their own (ListPolicy::loose_gap), whose batches then mostly stay all apart; each
+  // build decides by the last list (Simulation::rebuild). The first build: one part.
+  policy_.loose_gap = -1.0;
   policy_.own_by_slot = opt_.pair_owner == PairOwner::Slot ||
                         (opt_.pair_owner == PairOwner::Auto && n >= EngineOptions::kSlotOwnerFrom);
 
@@ -260,7 +264,8 @@ void Simulation::install_pair_history(const std::vector<HistoryEntryIds>& histor
   std::sort(keyed.begin(), keyed.end(), [](const auto& l, const auto& r) { return l.first < r.first; });
   std::vector<char> used(keyed.size(), 0);
   std::fill(list_.delta.begin(), list_.delta.end(), 0.0);
-  for (std::size_t q = 0; q < list_.pairs(); ++q) {
+  list_.for_each_contact_range([&](std::size_t q0, std::size_t q1) {
+  for (std::size_t q = q0; q < q1; ++q) {
     const std::int64_t ia = s.id[static_cast<std::size_t>(list_.pi[q])], ib = s.id[static_cast<std::size_t>(list_.pj[q])];
     const std::pair<std::int64_t, std::int64_t> key{std::min(ia, ib), std::max(ia, ib)};
     auto it = std::lower_bound(keyed.begin(), keyed.end(), key, [](const auto& e, const auto& k) { return e.first < k; });
@@ -269,6 +274,7 @@ void Simulation::install_pair_history(const std::vector<HistoryEntryIds>& histor
       used[static_cast<std::size_t>(it - keyed.begin())] = 1;
     }
   }
+  });
   for (std::size_t k = 0; k < keyed.size(); ++k)
     if (!used[k] && keyed[k].second != 0.0)
       throw SimulationError("saved state: pair (" + std::to_string(keyed[k].first.first) + ", " +
@@ -300,11 +306,12 @@ EngineState Simulation::save_state(SparseWalls* walls) const {
   }
   // Every non-zero pair elongation once, a < b, ascending: ids in order, and within a
   // particle its partners by id, those above its own id. By id these are exactly the
-  // pairs it owns, which its row holds in that order; by slot they are found through the
-  // full list's entries (also in partner-id order).
+  // pairs it owns, which its row holds in that order; by slot (or with a loose part, whose
+  // rows split an owner's pairs in two) they are found through the full list's entries
+  // (also in partner-id order).
   for (std::size_t k = 0; k < n; ++k) {
     const auto i = static_cast<std::size_t>(s.slot_of_id[k]);
-    if (!list_.by_slot) {
+    if (!list_.by_slot && !list_.has_loose()) {
       const auto q0 = static_cast<std::size_t>(list_.pair_start[i]), q1 = static_cast<std::size_t>(list_.pair_start[i + 1]);
       for (std::size_t q = q0; q < q1; ++q)
         if (list_.delta[q] != 0.0) st.history.push_back({s.id[i], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
@@ -359,9 +366,11 @@ Simulation::Snapshot Simulation::snapshot() const {
         if (std::bit_cast<std::uint64_t>(s.wall_delta[w][i]) != 0) p.walls[w].emplace_back(s.id[i], s.wall_delta[w][i]);
     // The range's rows: each pair once, (pi, pj) = (smaller id, larger id).
     if (list_.pair_start.size() == n + 1)
-      for (auto q = static_cast<std::size_t>(list_.pair_start[b]); q < static_cast<std::size_t>(list_.pair_start[e]); ++q)
-        if (list_.delta[q] != 0.0)
-          p.history.push_back({s.id[static_cast<std::size_t>(list_.pi[q])], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
+      list_.for_each_contact_range(b, e, [&](std::size_t q0, std::size_t q1) {
+        for (std::size_t q = q0; q < q1; ++q)
+          if (list_.delta[q] != 0.0)
+            p.history.push_back({s.id[static_cast<std::size_t>(list_.pi[q])], s.id[static_cast<std::size_t>(list_.pj[q])], list_.delta[q]});
+      });
   };
   arena_->execute([&] { for_each_thread(T, copy); });
   snap.meta = state_scalars();
@@ -395,6 +404,14 @@ void Simulation::rebuild() {
   const auto t0 = Clock::now();
   scratch_.parts = part_;  // the ranges of the last build: which thread advances which particles
   const double sorted0 = scratch_.sort_seconds;
+  // A loose part where the last list held enough contact pairs per disk: it makes the
+  // pair kernel's batches of pairs apart cheap, but it costs every build (the flags, a
+  // second part's rows), which a bed with few pairs per disk does not win back
+  // (docs/performance.md, "Session 20"). Only the layout depends on it, no bit.
+  if (opt_.split_loose && !policy_.attraction) {
+    const double per_disk = store_.n ? static_cast<double>(list_.contact_pairs()) / static_cast<double>(store_.n) : 0.0;
+    policy_.loose_gap = list_.builds > 0 && per_disk >= opt_.loose_min_pairs_per_disk ? EngineOptions::kLooseGapOfSkin * policy_.skin : -1.0;
+  }
   arena_->execute([&] { rebuild_neighbors(store_, list_, policy_, resort, scratch_); });
   const double sort_s = scratch_.sort_seconds - sorted0;  // the re-sort's share of the build
   times_.sort += sort_s;
@@ -438,6 +455,7 @@ void Simulation::update_parts() {
   auto cost = [&](std::size_t t, std::size_t a, std::size_t b) {
     double pairs = static_cast<double>(list_.pair_start[b] - list_.pair_start[a]);
     if (list_.split()) pairs += static_cast<double>(list_.far_start[b] - list_.far_start[a]);
+    if (list_.has_loose()) pairs += static_cast<double>(list_.loose_start[b] - list_.loose_start[a]);
     const double parts = static_cast<double>(b - a);
     return measured ? load_[t].per_pair * pairs + load_[t].per_particle * parts : 2.0 * pairs + parts;
   };
@@ -511,7 +529,7 @@ void Simulation::step() {
     step_params_.sweep_fn = pair_fn_;
     step_params_.sweep_list = &list_;
     step_params_.sweep_b0 = 0;
-    step_params_.sweep_b1 = list_.near_batches();
+    step_params_.sweep_b1 = list_.first_batches();  // a loose part: its own rows, in the same sweep
     step_params_.sweep_far_fn = &kernels::far_pair_kernel;  // a split list's far rows, in the same sweep
     step_params_.on_deep = &Simulation::note_deep;
     step_params_.deep_ctx = this;
@@ -615,12 +633,18 @@ Clock::time_point Simulation::pair_part(std::size_t u) {
   // Part t's pairs: the batches from the one holding part t's first owned pair (in each
   // part of a split list).
   auto batch_of = [&](std::size_t t) {
-    return t == T ? list_.near_batches() : list_.near_batch_of(part_[t]);
+    return t == T ? list_.first_batches() : list_.near_batch_of(part_[t]);
   };
   const auto c0 = Clock::now();
   const std::size_t b0 = batch_of(u), b1 = batch_of(u + 1);
   if (b1 > b0 && pair_fn_(store_, list_, step_params_.law, b0, b1)) deep_overlap_.store(true, std::memory_order_relaxed);
   double pairs = static_cast<double>(list_.pair_start[part_[u + 1]] - list_.pair_start[part_[u]]);
+  if (list_.has_loose()) {
+    auto loose_of = [&](std::size_t t) { return t == T ? list_.pair_batches() : list_.loose_batch_of(part_[t]); };
+    const std::size_t l0 = loose_of(u), l1 = loose_of(u + 1);
+    if (l1 > l0 && pair_fn_(store_, list_, step_params_.law, l0, l1)) deep_overlap_.store(true, std::memory_order_relaxed);
+    pairs += static_cast<double>(list_.loose_start[part_[u + 1]] - list_.loose_start[part_[u]]);
+  }
   if (list_.split()) {
     auto far_of = [&](std::size_t t) { return t == T ? list_.pair_batches() : list_.far_batch_of(part_[t]); };
     kernels::far_pair_kernel(store_, list_, step_params_.law, far_of(u), far_of(u + 1));
@@ -826,9 +850,12 @@ void Simulation::note_deep(void* self, std::size_t b0, std::size_t b1) {
   // Both sides of every pair in these batches are still at the step's start (the sweep
   // has not advanced them), so the ratios are those check_overlaps would find now.
   auto& sim = *static_cast<Simulation*>(self);
-  const std::size_t np = sim.list_.pairs();
-  // From Worst{} (ratio 0), as deepest_overlaps starts: pairs apart never win.
-  for (std::size_t q = b0 * simd::W; q < std::min(np, b1 * simd::W); ++q) sim.sweep_worst_ = better(sim.sweep_worst_, sim.pair_worst(q));
+  // From Worst{} (ratio 0), as deepest_overlaps starts: pairs apart never win. The
+  // batches' contact pairs (not their padding) of whichever part they are in.
+  sim.list_.for_each_contact_range([&](std::size_t q0, std::size_t q1) {
+    for (std::size_t q = std::max(q0, b0 * simd::W); q < std::min(q1, b1 * simd::W); ++q)
+      sim.sweep_worst_ = better(sim.sweep_worst_, sim.pair_worst(q));
+  });
   sim.sweep_deep_ = true;
 }
 
@@ -856,7 +883,14 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
     return w;
   };
   arena_->execute([&] {
-    const std::size_t np = list_.pairs();
+    // The contact pairs' parts one after the other (the first part, then a loose part's
+    // rows from loose_q0): each part's pairs end at np, its owners' rows begin at
+    // q_base + rows[slot]; the deepest of both wins as within a part.
+    const bool loose = list_.has_loose();
+    for (int part = 0; part < (loose ? 2 : 1); ++part) {
+    const std::size_t q_base = part == 0 ? 0 : list_.loose_q0;
+    const std::int32_t* const rows = part == 0 ? list_.pair_start.data() : list_.loose_start.data();
+    const std::size_t np = part == 0 ? list_.pairs() : list_.loose_q0 + list_.loose_pairs();
     auto pair_at = [&](std::size_t q) { return pair_worst(q); };
 #if defined(__AVX512F__)
     // Eight pairs at a time from the records (the arrays' values, so the same ratios);
@@ -865,10 +899,10 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
     constexpr std::size_t W = simd::W;
     const std::size_t nb = (np + W - 1) / W;
     auto batches = [&](std::size_t t) {
-      auto at = [&](std::size_t k) { return k >= T ? nb : std::min(nb, static_cast<std::size_t>(list_.pair_start[cut(k)]) / W); };
-      return std::pair{t == 0 ? std::size_t(0) : at(t), at(t + 1)};
+      auto at = [&](std::size_t k) { return k >= T ? nb : std::min(nb, (q_base + static_cast<std::size_t>(rows[cut(k)])) / W); };
+      return std::pair{t == 0 ? q_base / W : at(t), at(t + 1)};
     };
-    wp = by_parts(batches,
+    const Worst wpart = by_parts(batches,
         [&](const auto& r, Worst acc) {
           const double* rec = s.rec.data();
           __m512d best = _mm512_setzero_pd();
@@ -934,10 +968,10 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
         });
 #else
     auto pairs_of = [&](std::size_t t) {
-      auto at = [&](std::size_t k) { return k >= T ? np : std::min(np, static_cast<std::size_t>(list_.pair_start[cut(k)])); };
-      return std::pair{t == 0 ? std::size_t(0) : at(t), at(t + 1)};
+      auto at = [&](std::size_t k) { return k >= T ? np : std::min(np, q_base + static_cast<std::size_t>(rows[cut(k)])); };
+      return std::pair{t == 0 ? q_base : at(t), at(t + 1)};
     };
-    wp = by_parts(pairs_of,
+    const Worst wpart = by_parts(pairs_of,
         [&](const auto& r, Worst acc) {
           for (std::size_t q = r.begin(); q != r.end(); ++q) {
             const Worst w = pair_at(q);
@@ -946,6 +980,8 @@ std::pair<Simulation::Worst, Simulation::Worst> Simulation::deepest_overlaps() c
           return acc;
         });
 #endif
+    wp = part == 0 ? wpart : better(wp, wpart);
+    }
     ww = by_parts([&](std::size_t t) { return std::pair{cut(t), cut(t + 1)}; },
         [&](const auto& r, Worst acc) {
           // Only a ratio above 0 can win (acc starts at 0 with ids -1, which win a tie), and
@@ -1130,7 +1166,7 @@ std::size_t Simulation::memory_bytes() const {
     t += b(*v);
   t += b(s.rec) + b(s.wall_any) + b(s.id) + b(s.slot_of_id);
   const NeighborList& l = list_;
-  t += b(l.start) + b(l.count) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_far) + b(l.lane_start);
+  t += b(l.start) + b(l.count) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.loose_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_far) + b(l.lane_start);
   const NeighborScratch& c = scratch_;
   t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
        b(c.fbase) + b(c.pos);

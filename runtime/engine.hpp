@@ -66,6 +66,12 @@ struct EngineOptions {
   // With the attraction, the pairs that cannot touch before the next build apart in the
   // pair list (ListPolicy::split_far); off: one part. The same results to the bit.
   bool split_far = true;
+  // Without the attraction, the pairs apart by more than kLooseGapOfSkin x the skin at the
+  // build in a part of their own (ListPolicy::loose_gap); off: one part. The same bits.
+  // Auto: from loose_min_pairs_per_disk contact pairs per disk in the last list.
+  bool split_loose = true;
+  static constexpr double kLooseGapOfSkin = 0.1;
+  double loose_min_pairs_per_disk = 3.2;
 };
 
 // The effects actually simulated: a scene switch that is on *and* a non-zero parameter.
@@ -148,6 +154,8 @@ class Simulation {
   const kernels::StepParams& step_params() const { return step_params_; }
   PhaseTimes phase_times() const { return times_.split(); }
   double skin() const { return policy_.skin; }
+  // The neighbour lists' policy (skin, owner rule, layout), as the engine builds them.
+  const ListPolicy& list_policy() const { return policy_; }
   // True if pairs belong to their smaller storage slot (else to their smaller id).
   bool pairs_owned_by_slot() const { return policy_.own_by_slot; }
   int threads() const { return threads_; }

@@ -284,16 +284,19 @@ void make_search(const ParticleStore& s, const ListPolicy& p, Search& se) {
 // next row overwrites (that fill was a tenth of the scan).
 // Split: flag the far candidates (a template parameter: as a run-time test inside the
 // scan's loop it cost the attraction's candidate pass a third more).
+// Split: flag the candidates beyond R_i + R_j + flag_pad (the far pairs: far_skin; or, for
+// a contact list with a loose part, ListPolicy::loose_gap).
 template <bool Split>
 inline void collect_partners(const Search& se, const ParticleStore& s, const ListPolicy& p, std::size_t i,
-                             std::vector<std::pair<std::int32_t, std::int32_t>>& out, std::size_t& used) {
+                             std::vector<std::pair<std::int32_t, std::int32_t>>& out, std::size_t& used,
+                             double flag_pad) {
   const double xi = s.x[i], yi = s.y[i], ri = s.r[i];
   const auto me = static_cast<std::int32_t>(s.id[i]);
   const double f = p.attraction ? p.cutoff_factor : 1.0;
   // Split lists: far where d^2 > (R_i + R_j + skin')^2, skin' = skin + 2e-9 R_max: the
   // same operations whichever side scans the pair (so both find the same), and a margin
   // far above the rounding of the distance and of the rebuild rule's bounds.
-  const double skin_far = far_skin(p);
+  const double skin_far = flag_pad;
   for (const ClassGrid& g : se.grids) {
     if (g.ikey.empty()) continue;
     const double reach = pair_cut(p, ri + g.rmax);
@@ -902,7 +905,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // it across a re-sort. Everything else of the list is overwritten in place, so a
   // rebuild never holds two whole lists.
   const bool by_slot = p.own_by_slot;
-  const bool carry = list.pair_start.size() == n + 1 && list.pairs() > 0 && list.partner_id.size() >= list.pairs();
+  const bool carry = list.pair_start.size() == n + 1 && list.contact_pairs() > 0 && list.partner_id.size() >= list.pairs() &&
+                     (!list.has_loose() || list.partner_id.size() >= list.loose_q0 + list.loose_pairs());
   if (carry && list.by_slot != by_slot)
     throw std::invalid_argument("neighbour list: rebuilt with another owner rule (ListPolicy::own_by_slot) than it was built with");
   list.by_slot = by_slot;
@@ -910,6 +914,12 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   auto& old_partner_id = scratch.old_partner_id;
   auto& old_delta = scratch.old_delta;
   std::swap(old_pair_start, list.pair_start);
+  auto& old_loose_start = scratch.old_loose_start;
+  std::swap(old_loose_start, list.loose_start);
+  list.loose_start.clear();
+  scratch.old_loose_q0 = list.loose_q0;
+  const std::size_t old_loose_q0 = scratch.old_loose_q0;
+  const bool old_loose = carry && old_loose_start.size() == n + 1;
   std::swap(old_partner_id, list.partner_id);
   std::swap(old_delta, list.delta);
   // A particle's slot in the old list: its slot, or where the re-sort took it from
@@ -966,9 +976,15 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   std::vector<Search> grids(T);
   // Split lists (ListPolicy::split_far): the far pairs apart from the near ones.
   const bool split = p.attraction && p.split_far;
+  // Contact lists: the pairs apart by more than loose_gap at the build in a second part.
+  const bool loose = !p.attraction && p.loose_gap >= 0.0;
+  // Either way a second part, whose candidates the scan flags (the far bit) and whose
+  // owned pairs each particle counts (nfar).
+  const bool two = split || loose;
+  const double flag_pad = split ? far_skin(p) : p.loose_gap;
   // Ids and slots below 2^16: the sort's 32-bit keys hold both (sort_in_registers16);
-  // a split list's keys hold the far flag in the slot's top bit, so slots below 2^15.
-  const bool keys16 = !p.sort_keys64 && n <= (std::size_t{1} << (split ? 15 : 16));
+  // a two-part list's keys hold the flag in the slot's top bit, so slots below 2^15.
+  const bool keys16 = !p.sort_keys64 && n <= (std::size_t{1} << (two ? 15 : 16));
   using BlockOut = NeighborScratch::Block;
   auto& blocks = scratch.blocks;
   blocks.resize(nblocks);
@@ -986,7 +1002,10 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     out.below.resize(i1 - i0);
     out.nown.resize(i1 - i0);
     if (by_slot) out.ownmask.resize(i1 - i0);  // read only by the slot rule
-    if (split) out.nfar.resize(i1 - i0);
+    if (two) {
+      out.nfar.resize(i1 - i0);
+      out.farmask.resize(i1 - i0);
+    }
     std::size_t used = 0;  // out.items is a grow-only buffer: entries [0, used) are this block's
     std::int64_t entries = 0, pairs = 0, far = 0;
     // Particle i's list, sorted (first: its offset in out.items, c: its count): the
@@ -1003,7 +1022,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       out.offs[i - i0] = static_cast<std::int32_t>(first);
       out.below[i - i0] = below;
       out.nown[i - i0] = own;
-      if (split) {  // the owned pairs that are far: by the sort's bits up to 64 items
+      if (two && c <= 64) out.farmask[i - i0] = farbits;  // the fill's masks of each part
+      if (two) {  // the owned pairs that are far (or loose): by the sort's bits up to 64 items
         std::int32_t nf = 0;
         if (c <= 64) {
           const std::uint64_t all = c == 64 ? ~0ull : (1ull << c) - 1ull;
@@ -1032,8 +1052,8 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       return out.ids.data() + first;
     };
     auto collect = [&](std::size_t i) __attribute__((always_inline)) {
-      if (split) collect_partners<true>(se, s, p, i, out.items, used);
-      else collect_partners<false>(se, s, p, i, out.items, used);
+      if (two) collect_partners<true>(se, s, p, i, out.items, used, flag_pad);
+      else collect_partners<false>(se, s, p, i, out.items, used, flag_pad);
     };
     std::size_t i = i0;
 #if defined(__AVX512F__)
@@ -1052,12 +1072,12 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
         const unsigned cnt[2] = {static_cast<unsigned>(c0), static_cast<unsigned>(c1)};
         const std::int32_t me[2] = {static_cast<std::int32_t>(s.id[i]), static_cast<std::int32_t>(s.id[i + 1])};
         const std::int32_t at[2] = {static_cast<std::int32_t>(i), static_cast<std::int32_t>(i + 1)};
-        if (split) sort_two_in_registers<true>(it, cnt, me, at, below, later, farbits, ids);
+        if (two) sort_two_in_registers<true>(it, cnt, me, at, below, later, farbits, ids);
         else sort_two_in_registers<false>(it, cnt, me, at, below, later, farbits, ids);
       } else {
         for (unsigned r = 0; r < 2; ++r) {
           const std::int32_t c = r == 0 ? c0 : c1;
-          below[r] = sort_by_id(it[r], it[r] + c, static_cast<std::int32_t>(s.id[i + r]), keys16, static_cast<std::int32_t>(i + r), later[r], split, farbits[r], ids[r]);
+          below[r] = sort_by_id(it[r], it[r] + c, static_cast<std::int32_t>(s.id[i + r]), keys16, static_cast<std::int32_t>(i + r), later[r], two, farbits[r], ids[r]);
         }
       }
       record(i, f0, c0, below[0], later[0], farbits[0]);
@@ -1084,7 +1104,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       auto* it = out.items.data() + first;
       const auto c = static_cast<std::int32_t>(used - first);
       std::uint64_t later = 0, farbits = 0;
-      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later, split, farbits, ids_at(first));
+      const std::int32_t below = sort_by_id(it, it + c, static_cast<std::int32_t>(s.id[i]), keys16, static_cast<std::int32_t>(i), later, two, farbits, ids_at(first));
       record(i, first, c, below, later, farbits);
     }
     out.entries = entries;
@@ -1115,8 +1135,11 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   list.pair_start.resize(n + 1);
   if (split) list.far_start.resize(n + 1);
   else list.far_start.clear();
+  if (loose) list.loose_start.resize(n + 1);  // (cleared above otherwise)
+  // The second part's rows: the far ones, or the loose ones.
+  std::int32_t* const second_start = split ? list.far_start.data() : loose ? list.loose_start.data() : nullptr;
   list.start[0] = list.pair_start[0] = 0;
-  if (split) list.far_start[0] = 0;
+  if (two) second_start[0] = 0;
   per_thread([&](std::size_t t) {
    for (std::size_t b = share[t]; b < share[t + 1]; ++b) {
     const BlockOut& in = blocks[b];
@@ -1124,23 +1147,25 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
     const std::size_t i0 = b * kBlock;
     for (std::size_t k = 0; k < in.nown.size(); ++k) {
       const std::size_t i = i0 + k;
-      const std::int32_t nf = split ? in.nfar[k] : 0;
+      const std::int32_t nf = two ? in.nfar[k] : 0;
       e += list.count[i];
       q += in.nown[k] - nf;
       list.start[i + 1] = e;
       list.pair_start[i + 1] = q;
-      if (split) list.far_start[i + 1] = qf += nf;
+      if (two) second_start[i + 1] = qf += nf;
     }
    }
   });
   const auto total = static_cast<std::size_t>(list.start[n]);
   const auto nnear = static_cast<std::size_t>(list.pair_start[n]);
-  const std::size_t nfar = split ? static_cast<std::size_t>(list.far_start[n]) : 0;
+  const std::size_t nfar = two ? static_cast<std::size_t>(second_start[n]) : 0;  // far or loose
   constexpr std::size_t Wd = simd::W;
-  // Near pairs, padded to a whole batch; then the far ones, padded.
-  const std::size_t far_q0 = split ? (nnear + Wd - 1) / Wd * Wd : 0;
+  // Near (or touching) pairs, padded to a whole batch; then the far (or loose) ones, padded.
+  const std::size_t q2 = two ? (nnear + Wd - 1) / Wd * Wd : 0;
+  const std::size_t far_q0 = split ? q2 : 0;
   list.far_q0 = far_q0;
-  const std::size_t npairs = split ? far_q0 + nfar : nnear;  // pair indices in use (padding between the parts)
+  list.loose_q0 = loose ? q2 : 0;
+  const std::size_t npairs = two ? q2 + nfar : nnear;  // pair indices in use (padding between the parts)
   const std::size_t npad = (npairs + Wd - 1) / Wd * Wd;
   // Every element of these is written below (or, for pres, never read unwritten), so
   // they are resized, not filled.
@@ -1165,21 +1190,31 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       list.partner_id[q] = -1;
     }
   };
-  pad(nnear, split ? far_q0 : npad);
-  if (split) pad(npairs, npad);
+  pad(nnear, two ? q2 : npad);
+  if (two) pad(npairs, npad);
 
-  // The old elongation of the pair (ids a, b) in the row of its old owner `os` (pairs
-  // by ascending partner id there), found by bisection; 0 if the old list lacked it.
+  // The old elongation of the pair (ids a, b) in the rows of its old owner `os` (pairs
+  // by ascending partner id there: its row of the first part, and of the loose part if
+  // the old list had one), found by bisection; 0 if the old list lacked it.
   auto old_delta_in_row = [&](std::size_t os, std::int32_t partner) {
-    std::size_t lo = static_cast<std::size_t>(old_pair_start[os]), hi = static_cast<std::size_t>(old_pair_start[os + 1]);
-    while (lo < hi) {
-      const std::size_t m = lo + (hi - lo) / 2;
-      const std::int32_t id = old_partner_id[m];
-      if (id < partner) lo = m + 1;
-      else if (id > partner) hi = m;
-      else return old_delta[m];
-    }
-    return 0.0;
+    auto in = [&](std::size_t lo, std::size_t hi, double& d) {
+      while (lo < hi) {
+        const std::size_t m = lo + (hi - lo) / 2;
+        const std::int32_t id = old_partner_id[m];
+        if (id < partner) lo = m + 1;
+        else if (id > partner) hi = m;
+        else {
+          d = old_delta[m];
+          return true;
+        }
+      }
+      return false;
+    };
+    double d = 0.0;
+    if (in(static_cast<std::size_t>(old_pair_start[os]), static_cast<std::size_t>(old_pair_start[os + 1]), d)) return d;
+    if (old_loose)
+      in(old_loose_q0 + static_cast<std::size_t>(old_loose_start[os]), old_loose_q0 + static_cast<std::size_t>(old_loose_start[os + 1]), d);
+    return d;
   };
 
   // Full list and owned pairs, with the carried history: each particle writes only its
@@ -1210,7 +1245,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             // far part (a pair is far from both sides or from neither), side by side in
             // one line, chosen by the flag without a branch.
             const std::size_t q = static_cast<std::size_t>(
-                split ? pos[2 * bs + static_cast<std::size_t>(is_far(it[e].second))]++ : pos[bs]++);
+                two ? pos[2 * bs + static_cast<std::size_t>(is_far(it[e].second))]++ : pos[bs]++);
             list.inc[base + e] = static_cast<std::int32_t>(2 * q + (e < below ? 1 : 0));
           };
           if (!by_slot) {
@@ -1229,11 +1264,11 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   };
   if (!rank_inc) {
     // Each owner's next free pair, in its near row (and, split, in its far row).
-    pos.resize(split ? 2 * n : n);
+    pos.resize(two ? 2 * n : n);
     for (std::size_t k = 0; k < n; ++k) {
-      if (split) {
+      if (two) {
         pos[2 * k] = list.pair_start[k];
-        pos[2 * k + 1] = static_cast<std::int32_t>(far_q0) + list.far_start[k];
+        pos[2 * k + 1] = static_cast<std::int32_t>(q2) + second_start[k];
       } else {
         pos[k] = list.pair_start[k];
       }
@@ -1272,24 +1307,31 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             const auto me = static_cast<std::int32_t>(s.id[i]);
             const auto si = static_cast<std::int32_t>(i);
             std::size_t q = static_cast<std::size_t>(list.pair_start[i]);
-            std::size_t qf = split ? far_q0 + static_cast<std::size_t>(list.far_start[i]) : 0;
+            std::size_t qf = two ? q2 + static_cast<std::size_t>(second_start[i]) : 0;
             // Carry: the old owner is this particle (by id: its owned pairs are those with a
             // larger partner id), or by slot whichever of the two had the smaller old slot.
             // Where it is this particle, its old row is walked alongside (both by partner id).
-            std::size_t h = 0, he = 0, ob = 0, os = 0;
+            // An old list with a loose part: this particle's old loose row too (hl, hle).
+            // Each part's pass has its own pair of cursors (h, hl for the first, h2, hl2 for the second).
+            std::size_t h = 0, he = 0, ob = 0, os = 0, hl = 0, hle = 0, obl = 0, h2 = 0, hl2 = 0;
             if constexpr (Carry) {
               os = old_slot(i);
               ob = static_cast<std::size_t>(old_pair_start[os]);
               he = static_cast<std::size_t>(old_pair_start[os + 1]) - ob;
+              if (old_loose) {
+                obl = old_loose_q0 + static_cast<std::size_t>(old_loose_start[os]);
+                hle = old_loose_q0 + static_cast<std::size_t>(old_loose_start[os + 1]) - obl;
+              }
             }
-            auto mine = [&](std::size_t e) __attribute__((always_inline)) {
+            // Part 0: the near (or touching) pairs, with history; part 1: the far pairs
+            // (split lists: no history, as they have been apart since before the last
+            // step) or the loose ones (with history). Known per call, so that no select or
+            // branch per entry depends on the part (they mispredicted).
+            auto mine = [&]<int Part>(std::size_t e) __attribute__((always_inline)) {
               const std::int32_t slot = slot_of(it[e].second);
               const std::int32_t partner = it[e].first;
               const bool second = BySlot && e < below;  // this particle has the larger id
-              // A far pair (split lists): its place in the far part, no history (it has
-              // been apart since before the last step, so its elongation is 0).
-              const bool far = is_far(it[e].second);
-              const std::size_t at = far ? qf : q;
+              const std::size_t at = Part == 1 ? qf : q;
               list.pi[at] = second ? slot : si;
               list.pj[at] = second ? si : slot;
               list.partner_id[at] = partner;
@@ -1301,37 +1343,135 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
                 const auto e2 = static_cast<std::size_t>(rank_among(pids, list.count[ps], me));
                 list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = static_cast<std::int32_t>(2 * at + (second ? 0 : 1));
               }
-              if (far) {
-                list.delta[qf] = 0.0;
-                ++qf;
-                return;
-              }
               double d = 0.0;
-              if constexpr (Carry) {
-                // This particle's old row first: it holds the pair if this particle owned
-                // it. Otherwise, and only after a re-sort under the slot rule, the
-                // partner may have owned it (a smaller old slot; 2.3% of the pairs in a
-                // 6 ms paper-mono-soft run). Testing the partner's old slot before every
-                // walk instead made this pass 1.3x slower under the slot rule (probe timers).
-                while (h < he && old_partner_id[ob + h] < partner) ++h;
-                if (h < he && old_partner_id[ob + h] == partner) {
-                  d = old_delta[ob + h];
-                } else if constexpr (BySlot && Moved) {
-                  const std::size_t ps = oslot(static_cast<std::size_t>(slot));
-                  if (ps < os) d = old_delta_in_row(ps, me);
+              if (Part == 0 || loose) {
+                if constexpr (Carry) {
+                  // This particle's old rows first: they hold the pair if this particle
+                  // owned it (each row by partner id, walked alongside): the row of the
+                  // pair's own part first (a pair seldom changes parts between builds),
+                  // each row's cursor moved only when looked in. Otherwise, and only after
+                  // a re-sort under the slot rule, the partner may have owned it (a smaller
+                  // old slot; 2.3% of the pairs in a 6 ms paper-mono-soft run). Testing the
+                  // partner's old slot before every walk instead made this pass 1.3x
+                  // slower under the slot rule (probe timers).
+                  auto look = [&](std::size_t& c, std::size_t ce, std::size_t cb) __attribute__((always_inline)) {
+                    while (c < ce && old_partner_id[cb + c] < partner) ++c;
+                    if (c < ce && old_partner_id[cb + c] == partner) {
+                      d = old_delta[cb + c];
+                      return true;
+                    }
+                    return false;
+                  };
+                  const bool found = Part == 0 ? look(h, he, ob) || look(hl, hle, obl) : look(hl2, hle, obl) || look(h2, he, ob);
+                  if (found) {
+                  } else if constexpr (BySlot && Moved) {
+                    const std::size_t ps = oslot(static_cast<std::size_t>(slot));
+                    if (ps < os) d = old_delta_in_row(ps, me);
+                  }
                 }
               }
-              list.delta[q] = d;
-              ++q;
+              list.delta[at] = d;
+              if constexpr (Part == 1) ++qf;
+              else ++q;
             };
-            if constexpr (!BySlot) {
-              for (std::size_t e = below; e < cnt; ++e) mine(e);  // by id: the tail
-            } else {
-              if (cnt <= 64) {
-                for (std::uint64_t m = in.ownmask[k]; m != 0; m &= m - 1) mine(static_cast<std::size_t>(__builtin_ctzll(m)));
+            auto mine0 = [&](std::size_t e) __attribute__((always_inline)) { mine.template operator()<0>(e); };
+            auto mine1 = [&](std::size_t e) __attribute__((always_inline)) { mine.template operator()<1>(e); };
+            auto each = [](std::uint64_t m, auto&& f) __attribute__((always_inline)) {
+              for (; m != 0; m &= m - 1) f(static_cast<std::size_t>(__builtin_ctzll(m)));
+            };
+            if (!two) {
+              if constexpr (!BySlot) {
+                for (std::size_t e = below; e < cnt; ++e) mine0(e);  // by id: the tail
+              } else if (cnt <= 64) {
+                each(in.ownmask[k], mine0);
               } else {
                 for (std::size_t e = 0; e < cnt; ++e)
-                  if (slot_of(it[e].second) > si) mine(e);
+                  if (slot_of(it[e].second) > si) mine0(e);
+              }
+            } else if (cnt <= 64) {
+              // Two parts: each part's owned items by its mask (the sort's flag bits), the
+              // first part's then the second's, each in partner-id order.
+              const std::uint64_t all = cnt == 64 ? ~0ull : (1ull << cnt) - 1ull;
+              std::uint64_t owned;
+              if constexpr (BySlot) owned = in.ownmask[k];
+              else owned = below >= 64 ? 0 : all & ~((1ull << below) - 1ull);
+              const std::uint64_t flagged = in.farmask[k];
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+              // The id rule's loose parts with at most 8 owned items (nearly every disk of
+              // a contact bed): the items in one register, each part's pairs written by
+              // compressed vectors, their places in the full list by expanded ranks, and
+              // the history by comparing the items' partner ids with each old pair's (the
+              // disk's old rows, about as short); no loop over the items, whose exits and
+              // per-part choices mispredicted. The same values as the loops below.
+              if constexpr (!BySlot) {
+                if (loose && cnt - below <= 8) {
+                  const auto no = static_cast<unsigned>(cnt - below);
+                  const auto live = static_cast<__mmask8>((1u << no) - 1u);
+                  const __m512i items = _mm512_maskz_loadu_epi64(live, it + below);
+                  const __m256i ids = _mm512_cvtepi64_epi32(items);
+                  const __m256i sec = _mm512_cvtepi64_epi32(_mm512_srli_epi64(items, 32));
+                  const __m256i slots = _mm256_and_si256(sec, _mm256_set1_epi32(kSlotMask));
+                  const __mmask8 lm = _mm256_mask_cmplt_epi32_mask(live, sec, _mm256_setzero_si256());
+                  const auto tm = static_cast<__mmask8>(live & ~lm);
+                  const auto kt = static_cast<unsigned>(__builtin_popcount(tm)), kl = static_cast<unsigned>(__builtin_popcount(lm));
+                  const auto first_t = static_cast<__mmask8>((1u << kt) - 1u), first_l = static_cast<__mmask8>((1u << kl) - 1u);
+                  const __m256i vsi = _mm256_set1_epi32(si);
+                  _mm256_mask_storeu_epi32(list.pi.data() + q, first_t, vsi);
+                  _mm256_mask_storeu_epi32(list.pj.data() + q, first_t, _mm256_maskz_compress_epi32(tm, slots));
+                  _mm256_mask_storeu_epi32(list.partner_id.data() + q, first_t, _mm256_maskz_compress_epi32(tm, ids));
+                  _mm256_mask_storeu_epi32(list.pi.data() + qf, first_l, vsi);
+                  _mm256_mask_storeu_epi32(list.pj.data() + qf, first_l, _mm256_maskz_compress_epi32(lm, slots));
+                  _mm256_mask_storeu_epi32(list.partner_id.data() + qf, first_l, _mm256_maskz_compress_epi32(lm, ids));
+                  // Item e's pair: q + its rank among the first part's items, or qf + its
+                  // rank among the loose ones; the owner is the pi side (low bit 0).
+                  const __m256i iota = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+                  const __m256i at = _mm256_mask_blend_epi32(lm, _mm256_add_epi32(_mm256_set1_epi32(static_cast<std::int32_t>(q)), _mm256_maskz_expand_epi32(tm, iota)),
+                                                             _mm256_add_epi32(_mm256_set1_epi32(static_cast<std::int32_t>(qf)), _mm256_maskz_expand_epi32(lm, iota)));
+                  _mm256_mask_storeu_epi32(list.inc.data() + base + below, live, _mm256_slli_epi32(at, 1));
+                  __m512d d = _mm512_setzero_pd();
+                  if constexpr (Carry) {
+                    const __m512i ids64 = _mm512_cvtepi32_epi64(ids);
+                    auto take = [&](std::size_t r0, std::size_t rn) __attribute__((always_inline)) {
+                      for (std::size_t j = 0; j < rn; ++j) {
+                        const __mmask8 m = _mm512_mask_cmpeq_epi64_mask(live, ids64, _mm512_set1_epi64(old_partner_id[r0 + j]));
+                        d = _mm512_mask_blend_pd(m, d, _mm512_set1_pd(old_delta[r0 + j]));
+                      }
+                    };
+                    take(ob, he);
+                    take(obl, hle);
+                  }
+                  _mm512_mask_storeu_pd(list.delta.data() + q, first_t, _mm512_maskz_compress_pd(tm, d));
+                  _mm512_mask_storeu_pd(list.delta.data() + qf, first_l, _mm512_maskz_compress_pd(lm, d));
+                  if constexpr (RankInc) {  // the partners' entries, item by item
+                    alignas(32) std::int32_t ats[8], sl[8];
+                    _mm256_store_si256(reinterpret_cast<__m256i*>(ats), at);
+                    _mm256_store_si256(reinterpret_cast<__m256i*>(sl), slots);
+                    for (unsigned e = 0; e < no; ++e) {
+                      const auto ps = static_cast<std::size_t>(sl[e]);
+                      const BlockOut& pb = blocks[ps / kBlock];
+                      const std::int32_t* pids = pb.ids.data() + pb.offs[ps % kBlock];
+                      const auto e2 = static_cast<std::size_t>(rank_among(pids, list.count[ps], me));
+                      list.inc[static_cast<std::size_t>(list.start[ps]) + e2] = 2 * ats[e] + 1;
+                    }
+                  }
+                  q += kt;
+                  qf += kl;
+                  s.x_ref[i] = s.x[i];
+                  s.y_ref[i] = s.y[i];
+                  continue;
+                }
+              }
+#endif
+              each(owned & ~flagged, mine0);
+              each(owned & flagged, mine1);
+            } else {
+              for (std::size_t e = 0; e < cnt; ++e) {
+                const bool own = BySlot ? slot_of(it[e].second) > si : e >= below;
+                if (own && !is_far(it[e].second)) mine0(e);
+              }
+              for (std::size_t e = 0; e < cnt; ++e) {
+                const bool own = BySlot ? slot_of(it[e].second) > si : e >= below;
+                if (own && is_far(it[e].second)) mine1(e);
               }
             }
             s.x_ref[i] = s.x[i];

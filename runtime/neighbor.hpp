@@ -68,6 +68,12 @@ struct ListPolicy {
   // before the next build, which comes before any pair can have approached by the skin.
   // The same results to the bit either way (tests turn it off to check that).
   bool split_far = true;
+  // Without the attraction: the pairs whose gap d - (R_i + R_j) exceeds loose_gap at the
+  // build kept in a second part of the pair arrays (NeighborList::loose_q0), so that the
+  // pairs touching at the build fill their own batches and most batches of the second
+  // part stay all apart (the kernel's cheap path) until the next build. Negative: off.
+  // Only the layout changes: the same results to the bit (tests turn it off to check).
+  double loose_gap = -1.0;
 };
 
 struct NeighborList {
@@ -83,6 +89,13 @@ struct NeighborList {
   std::vector<std::int32_t> pair_start;  // n + 1: near pairs owned by each slot (unpadded)
   std::vector<std::int32_t> far_start;   // n + 1 where split, else empty: far pairs owned by each slot, from far_q0
   std::size_t far_q0 = 0;                // first far pair (a multiple of the SIMD width) where split
+  // Contact lists with a loose part (ListPolicy::loose_gap): the pairs touching or
+  // nearly touching at the build in the owners' rows from pair_start, padded to
+  // loose_q0; then the others, owner i's from loose_q0 + loose_start[i], padded to the
+  // end. Both parts are contact pairs (history, three-double results, the contact
+  // kernel); an owner's near pairs are its rows in both parts, each in partner-id order.
+  std::vector<std::int32_t> loose_start;  // n + 1 where there is a loose part, else empty
+  std::size_t loose_q0 = 0;
   avec<std::int32_t> pi, pj;             // slots of the smaller and the larger id; padding lanes (ghost, 0)
   avec<double> delta;                    // tangential elongation per pair (0 for every far pair)
   // Per pair, the id of the side that is not its owner: what the next rebuild's history
@@ -127,16 +140,36 @@ struct NeighborList {
     const auto v = static_cast<std::size_t>(inc[k]);
     return static_cast<std::size_t>((v & 1) ? pi[v >> 1] : pj[v >> 1]);
   }
-  // The near pairs (all pairs where not split): the only ones with history or overlaps.
+  // The pairs of the first part: the near pairs where split, the touching ones where there
+  // is a loose part, else all pairs.
   std::size_t pairs() const { return pair_start.empty() ? 0 : static_cast<std::size_t>(pair_start.back()); }
   std::size_t far_pairs() const { return far_start.empty() ? 0 : static_cast<std::size_t>(far_start.back()); }
+  std::size_t loose_pairs() const { return loose_start.empty() ? 0 : static_cast<std::size_t>(loose_start.back()); }
+  // All pairs that can touch before the next build (with history, the guard's pairs).
+  std::size_t contact_pairs() const { return pairs() + loose_pairs(); }
   bool split() const { return !far_start.empty(); }
-  // Batches of the whole pair arrays, of the near part and of the far part.
+  bool has_loose() const { return !loose_start.empty(); }
+  // Batches of the whole pair arrays, of the near part (the contact kernel's: both parts
+  // of a list with a loose part), of the first part alone, and of the far part.
   std::size_t pair_batches() const { return pi.size() / simd::W; }
   std::size_t near_batches() const { return split() ? far_q0 / simd::W : pair_batches(); }
-  // Batches holding the near / far pairs of the owners in slots [a, b) begin at these.
+  std::size_t first_batches() const { return split() ? far_q0 / simd::W : has_loose() ? loose_q0 / simd::W : pair_batches(); }
+  // Batches holding the first-part / far / loose pairs of the owners in slots [a, b) begin at these.
   std::size_t near_batch_of(std::size_t a) const { return static_cast<std::size_t>(pair_start[a]) / simd::W; }
   std::size_t far_batch_of(std::size_t a) const { return (far_q0 + static_cast<std::size_t>(far_start[a])) / simd::W; }
+  std::size_t loose_batch_of(std::size_t a) const { return (loose_q0 + static_cast<std::size_t>(loose_start[a])) / simd::W; }
+  // f(q0, q1) for each range of contact pairs: the first part's and the loose part's.
+  template <class F>
+  void for_each_contact_range(F&& f) const {
+    f(std::size_t{0}, pairs());
+    if (has_loose()) f(loose_q0, loose_q0 + loose_pairs());
+  }
+  // The same for the contact pairs owned by the slots [a, b).
+  template <class F>
+  void for_each_contact_range(std::size_t a, std::size_t b, F&& f) const {
+    f(static_cast<std::size_t>(pair_start[a]), static_cast<std::size_t>(pair_start[b]));
+    if (has_loose()) f(loose_q0 + static_cast<std::size_t>(loose_start[a]), loose_q0 + static_cast<std::size_t>(loose_start[b]));
+  }
   // Elongation of full-list entry k (the pair's, seen from either side: both are equal).
   double entry_delta(std::size_t k) const { return delta[static_cast<std::size_t>(inc[k] >> 1)]; }
 };
@@ -156,6 +189,8 @@ std::vector<std::int32_t> morton_order(const ParticleStore& s, const ListPolicy&
 struct NeighborScratch {
   // The previous list's pair arrays (swapped out at each rebuild).
   std::vector<std::int32_t> old_pair_start;
+  std::vector<std::int32_t> old_loose_start;  // and the old loose part's rows (empty if it had none)
+  std::size_t old_loose_q0 = 0;
   std::vector<std::int32_t> old_partner_id;
   avec<double> old_delta;
   struct Block {
@@ -165,7 +200,8 @@ struct NeighborScratch {
     std::vector<std::int32_t> below;  // per particle: how many partners have a smaller id (its first items)
     std::vector<std::int32_t> nown;   // per particle: how many pairs it owns (partners in later slots)
     std::vector<std::uint64_t> ownmask;  // owner by slot, per particle with at most 64 items: bit e set if it owns item e
-    std::vector<std::int32_t> nfar;      // split lists: per particle, how many of its owned pairs are far
+    std::vector<std::int32_t> nfar;      // split lists: per particle, how many of its owned pairs are far (or loose)
+    std::vector<std::uint64_t> farmask;  // two parts, per particle with at most 64 items: bit e set if item e is far (or loose)
     std::int64_t entries = 0, pairs = 0, far = 0;  // full-list entries, owned pairs (near and far), far pairs of the block
   };
   std::vector<Block> blocks;

@@ -286,6 +286,61 @@ TEST(Determinism, SplitFarListGivesTheSameBits) {
       }
 }
 
+// Without the attraction the pair list keeps the pairs apart by more than a tenth of the
+// skin at the build in a part of their own (ListPolicy::loose_gap), so that the touching
+// pairs fill their own batches. Only the layout changes: both owner rules and thread
+// counts, with the loose part or without, give the same bits, rebuild schedule and peak
+// overlap, and a restored copy continues the same way on the other layout.
+TEST(Determinism, LooseContactPartGivesTheSameBits) {
+  const SceneConfig sc = load_scene(kScenes + "paper-mono-hard.toml",
+                                    {"particles.count=2200", "box.height=200 um", "particles.seed=3"});
+  const auto init = agitated(sc);
+  struct Out {
+    std::uint64_t hash;
+    std::size_t builds;
+    double peak;
+  };
+  auto go = [&](int threads, PairOwner owner, bool loose) {
+    EngineOptions o{threads, false};
+    o.pair_owner = owner;
+    o.split_loose = loose;
+    o.loose_min_pairs_per_disk = 0.0;  // a loose part at every build after the first
+    Simulation sim(sc, init, o);
+    EXPECT_FALSE(sim.effects().attraction);
+    std::size_t loose_seen = 0, tight_seen = 0;
+    for (int k = 0; k < 8; ++k) {
+      sim.run_steps(50);
+      if (!loose || sim.list_builds() > 1) EXPECT_EQ(sim.neighbors().has_loose(), loose);  // (the first build: one part)
+      loose_seen = std::max(loose_seen, sim.neighbors().loose_pairs());
+      tight_seen = std::max(tight_seen, sim.neighbors().pairs());
+    }
+    if (loose) {
+      EXPECT_GT(loose_seen, 500u) << "the loose part must hold pairs";
+      EXPECT_GT(tight_seen, 500u) << "and the first part the touching ones";
+    }
+    // Continued from a saved state on the other layout.
+    EngineOptions other = o;
+    other.split_loose = !loose;
+    Simulation cont(sc, sim.save_state(), other);
+    sim.run_steps(100);
+    cont.run_steps(100);
+    EXPECT_EQ(hash_hex(cont.state_hash()), hash_hex(sim.state_hash())) << "restored on the other layout";
+    return Out{sim.state_hash(), sim.list_builds(), sim.peak_relative_overlap()};
+  };
+  const Out ref = go(1, PairOwner::Id, false);
+  EXPECT_GT(ref.builds, 3u) << "the run must rebuild its lists";
+  for (const int threads : {1, 2})
+    for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot})
+      for (const bool loose : {true, false}) {
+        const Out r = go(threads, owner, loose);
+        const std::string what = std::to_string(threads) + " thread(s), owner " + (owner == PairOwner::Id ? "id" : "slot") +
+                                 (loose ? ", loose part" : ", one part");
+        EXPECT_EQ(hash_hex(r.hash), hash_hex(ref.hash)) << what;
+        EXPECT_EQ(r.builds, ref.builds) << what;
+        EXPECT_EQ(r.peak, ref.peak) << what;
+      }
+}
+
 TEST(Determinism, DifferentSeedsGiveDifferentHashes) {
   std::vector<std::uint64_t> h;
   for (std::uint64_t seed : {1u, 2u, 3u}) {

@@ -138,7 +138,19 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
     ASSERT_LT(l.far_q0, l.pairs() + simd::W) << what << ": the near part is padded to one batch at most";
     ASSERT_GE(l.pi.size(), l.far_q0 + l.far_pairs()) << what;
   }
-  std::size_t real_entries = 0, far_seen = 0;
+  // Without the attraction, with a loose part (ListPolicy::loose_gap): the pairs apart by
+  // more than loose_gap at the build from loose_q0, the others in [0, pairs()).
+  const bool loose = !p.attraction && p.loose_gap >= 0.0;
+  ASSERT_EQ(l.has_loose(), loose) << what;
+  if (loose) {
+    ASSERT_EQ(l.loose_start.size(), s.n + 1) << what;
+    ASSERT_EQ(l.loose_q0 % simd::W, 0u) << what;
+    ASSERT_GE(l.loose_q0, l.pairs()) << what;
+    ASSERT_LT(l.loose_q0, l.pairs() + simd::W) << what << ": the first part is padded to one batch at most";
+    ASSERT_GE(l.pi.size(), l.loose_q0 + l.loose_pairs()) << what;
+    ASSERT_LT(l.pi.size(), l.loose_q0 + l.loose_pairs() + simd::W) << what;
+  }
+  std::size_t real_entries = 0, far_seen = 0, loose_seen = 0;
   // Each side of each pair is named by exactly one full-list entry (the partners are
   // derived from inc and the pair's sides, so this is what ties the two views together).
   std::vector<std::uint8_t> side_seen(2 * l.pi.size(), 0);
@@ -154,15 +166,20 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
       const auto q = static_cast<std::size_t>(c >> 1);
       const auto partner = static_cast<std::int32_t>(l.partner(static_cast<std::size_t>(k)));
       const bool far = split && q >= l.far_q0;
-      ASSERT_LT(q, far ? l.far_q0 + l.far_pairs() : l.pairs()) << what;
+      const bool in_loose = loose && q >= l.loose_q0;
+      ASSERT_LT(q, far ? l.far_q0 + l.far_pairs() : in_loose ? l.loose_q0 + l.loose_pairs() : l.pairs()) << what;
       const auto first = (c & 1) ? partner : static_cast<std::int32_t>(i);
       const auto second = (c & 1) ? static_cast<std::int32_t>(i) : partner;
       ASSERT_EQ(l.pi[q], first) << what << ": pair " << q;
       ASSERT_EQ(l.pj[q], second) << what << ": pair " << q;
       ASSERT_LT(s.id[static_cast<std::size_t>(first)], s.id[static_cast<std::size_t>(second)]) << what;
       const auto owner = static_cast<std::size_t>(l.by_slot ? std::min(first, second) : first);
-      const std::size_t row0 = far ? l.far_q0 + static_cast<std::size_t>(l.far_start[owner]) : static_cast<std::size_t>(l.pair_start[owner]);
-      const std::size_t row1 = far ? l.far_q0 + static_cast<std::size_t>(l.far_start[owner + 1]) : static_cast<std::size_t>(l.pair_start[owner + 1]);
+      const std::size_t row0 = far        ? l.far_q0 + static_cast<std::size_t>(l.far_start[owner])
+                               : in_loose ? l.loose_q0 + static_cast<std::size_t>(l.loose_start[owner])
+                                          : static_cast<std::size_t>(l.pair_start[owner]);
+      const std::size_t row1 = far        ? l.far_q0 + static_cast<std::size_t>(l.far_start[owner + 1])
+                               : in_loose ? l.loose_q0 + static_cast<std::size_t>(l.loose_start[owner + 1])
+                                          : static_cast<std::size_t>(l.pair_start[owner + 1]);
       ASSERT_GE(q, row0) << what << ": pair " << q << " outside its owner's row";
       ASSERT_LT(q, row1) << what << ": pair " << q << " outside its owner's row";
       if (split) {  // far exactly when beyond R_i + R_j + skin (the margin: 1e-9 of it)
@@ -176,11 +193,32 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
         }
         far_seen += far;
       }
+      if (loose) {  // loose exactly when the gap exceeds loose_gap (the rounding aside)
+        const auto a = static_cast<std::size_t>(first), b = static_cast<std::size_t>(second);
+        const double d = std::hypot(s.x[b] - s.x[a], s.y[b] - s.y[a]), bound = s.r[a] + s.r[b] + p.loose_gap;
+        if (in_loose) EXPECT_GT(d, bound * (1.0 - 1e-12)) << what << ": loose pair " << q;
+        else EXPECT_LE(d, bound * (1.0 + 1e-12)) << what << ": first-part pair " << q;
+        loose_seen += in_loose;
+      }
     }
+    // An owner's rows in both parts are each in ascending partner id.
+    auto ascending = [&](const std::vector<std::int32_t>& rows, std::size_t q0) {
+      if (rows.empty()) return;
+      for (auto q = q0 + static_cast<std::size_t>(rows[i]); q + 1 < q0 + static_cast<std::size_t>(rows[i + 1]); ++q) {
+        const auto other = [&](std::size_t k) { return static_cast<std::size_t>(l.pi[k]) == i ? l.pj[k] : l.pi[k]; };
+        ASSERT_LT(s.id[static_cast<std::size_t>(other(q))], s.id[static_cast<std::size_t>(other(q + 1))]) << what << ": row of slot " << i;
+      }
+    };
+    ascending(l.pair_start, 0);
+    ascending(l.far_start, l.far_q0);
+    ascending(l.loose_start, l.loose_q0);
   }
-  ASSERT_EQ(2 * (l.pairs() + l.far_pairs()), real_entries) << what;
+  ASSERT_EQ(2 * (l.pairs() + l.far_pairs() + l.loose_pairs()), real_entries) << what;
   if (split) {
     ASSERT_EQ(far_seen, 2 * l.far_pairs()) << what;
+  }
+  if (loose) {
+    ASSERT_EQ(loose_seen, 2 * l.loose_pairs()) << what;
   }
   std::size_t missed = 0, extra = 0, reported = 0;
   for (std::size_t i = 0; i < s.n; ++i) {
@@ -223,18 +261,24 @@ TEST(Neighbor, DenseStateHasContacts) {
 TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
   // keys64: the candidates' sort on 64-bit keys, as beyond 32768 disks where a split
   // list's far flag no longer fits the 32-bit keys (the flag rides in the slot's sign bit).
+  // loose: without the attraction, the pairs apart by more than 0 or 0.1 um in a part
+  // of their own (ListPolicy::loose_gap); -1 = one part.
   for (const bool keys64 : {false, true})
   for (const bool by_slot : {false, true})
   for (const bool attraction : {true, false})
+  for (const double loose : {-1.0, 0.0, 0.1 * kUm})
     for (const double skin : {0.0, 0.5 * kUm, 2.0 * kUm})
       for (const bool resort : {false, true}) {
+        if (attraction && loose >= 0.0) continue;  // the same list as loose = -1
         const std::string what = std::string("attraction ") + (attraction ? "on" : "off") + ", skin " +
                                  std::to_string(skin / kUm) + " um, resort " + (resort ? "yes" : "no") +
-                                 (by_slot ? ", owner by slot" : ", owner by id") + (keys64 ? ", 64-bit keys" : "");
+                                 (by_slot ? ", owner by slot" : ", owner by id") + (keys64 ? ", 64-bit keys" : "") +
+                                 ", loose gap " + std::to_string(loose / kUm) + " um";
         ParticleStore s = dense_store();
         ListPolicy p = policy_for(s, attraction, skin);
         p.own_by_slot = by_slot;
         p.sort_keys64 = keys64;
+        p.loose_gap = loose;
         NeighborList l;
         rebuild_neighbors(s, l, p, resort);
         const auto ref = reference_neighbors(s, p, skin);
@@ -259,12 +303,15 @@ TEST(Neighbor, ListEqualsBruteForceAttractionOnAndOff) {
 TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
   for (const bool by_slot : {false, true})
     for (const bool attraction : {false, true})
+    for (const bool loose : {false, true})
       for (const bool resort : {false, true}) {
+        if (attraction && loose) continue;  // a loose part is for contact lists only
         const ParticleStore base = dense_store();
         const std::size_t n = base.n;
         ASSERT_GT(n, 200u);
         ListPolicy p = policy_for(base, attraction, 0.5 * kUm);
         p.own_by_slot = by_slot;
+        p.loose_gap = loose ? 0.05 * kUm : -1.0;
         struct Built {
           ParticleStore s;
           NeighborList l;
@@ -280,7 +327,9 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
           tbb::task_arena arena(threads);
           arena.execute([&] {
             rebuild_neighbors(b.s, b.l, p, false, scratch);
-            for (std::size_t q = 0; q < b.l.pairs(); ++q) b.l.delta[q] = 1e-9 * static_cast<double>(b.s.id[static_cast<std::size_t>(b.l.pi[q])] * 7919 + b.s.id[static_cast<std::size_t>(b.l.pj[q])]);
+            b.l.for_each_contact_range([&](std::size_t q0, std::size_t q1) {
+              for (std::size_t q = q0; q < q1; ++q) b.l.delta[q] = 1e-9 * static_cast<double>(b.s.id[static_cast<std::size_t>(b.l.pi[q])] * 7919 + b.s.id[static_cast<std::size_t>(b.l.pj[q])]);
+            });
             for (std::size_t i = 0; i < n; ++i) {
               b.s.x[i] += 0.1 * kUm * std::sin(static_cast<double>(b.s.id[i]));
               b.s.y[i] += 0.1 * kUm * std::cos(static_cast<double>(b.s.id[i]));
@@ -296,11 +345,12 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
         const std::vector<std::vector<double>> cand_fracs = {{}, {0.97, 0.03}, {0.0, 1.0}, {1.0, 0.0}, {1.0}};
         for (std::size_t h = 0; h < hints.size(); ++h) {
           const std::string what = std::string(by_slot ? "by slot" : "by id") + (attraction ? ", attraction" : "") +
-                                   (resort ? ", re-sorted" : "") + ", hint " + std::to_string(h);
+                                   (loose ? ", loose part" : "") + (resort ? ", re-sorted" : "") + ", hint " + std::to_string(h);
           const Built got = build(2, hints[h], cand_fracs[h]);
           EXPECT_EQ(got.l.start, ref.l.start) << what;
           EXPECT_EQ(got.l.count, ref.l.count) << what;
           EXPECT_EQ(got.l.pair_start, ref.l.pair_start) << what;
+          EXPECT_EQ(got.l.loose_start, ref.l.loose_start) << what;
           EXPECT_EQ(got.l.partner_id, ref.l.partner_id) << what;
           EXPECT_TRUE(std::equal(got.l.inc.begin(), got.l.inc.end(), ref.l.inc.begin(), ref.l.inc.end())) << what;
           EXPECT_TRUE(std::equal(got.l.pi.begin(), got.l.pi.end(), ref.l.pi.begin(), ref.l.pi.end())) << what;
@@ -311,7 +361,7 @@ TEST(Neighbor, OneAndTwoThreadBuildsAreIdentical) {
             ASSERT_EQ(std::bit_cast<std::uint64_t>(got.l.delta[q]), std::bit_cast<std::uint64_t>(ref.l.delta[q])) << what << ", pair " << q;
             carried += ref.l.delta[q] != 0.0;
           }
-          EXPECT_GT(carried, ref.l.pairs() / 2) << what << ": the history was not carried";
+          EXPECT_GT(carried, ref.l.contact_pairs() / 2) << what << ": the history was not carried";
           EXPECT_EQ(got.s.id, ref.s.id) << what;
           for (std::size_t i = 0; i <= n; ++i) {
             ASSERT_EQ(got.s.x[i], ref.s.x[i]) << what;
@@ -902,6 +952,43 @@ TEST(Neighbor, TangentialHistorySurvivesResort) {
   other.run_steps(150);
   EXPECT_EQ(sim.state_hash(), other.state_hash());
   EXPECT_FALSE(history_of(sim).empty());
+  }
+}
+
+// A contact list's loose part (ListPolicy::loose_gap) splits each owner's pairs between
+// two rows; the history must follow every pair whichever part it was in and goes to:
+// rebuilds that switch between one part, a loose part of gap 0 and one of 0.2 um (pairs
+// change parts), with and without re-sorts, under both owner rules, all keep the
+// engine's history to the bit, and the lists stay exact.
+TEST(Neighbor, LoosePartCarriesTheHistoryAcrossLayouts) {
+  for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot}) {
+    SCOPED_TRACE(owner == PairOwner::Id ? "owner by id" : "owner by slot");
+    const SceneConfig sc = dense_scene({"attraction.epsilon_min=\"0 uJ\""});
+    EngineOptions o{1, true, owner};
+    o.loose_min_pairs_per_disk = 0.0;  // a loose part at every build after the first
+    Simulation sim(sc, agitated(sc, 0.01, 5), o);
+    ASSERT_FALSE(sim.effects().attraction);
+    sim.run_steps(300);
+    ASSERT_TRUE(sim.neighbors().has_loose()) << "the engine's contact lists have a loose part";
+    ASSERT_GT(sim.neighbors().loose_pairs(), 100u);
+    ASSERT_GT(sim.neighbors().pairs(), 100u);
+    const auto before = history_of(sim);
+    ASSERT_GT(before.size(), 300u);
+    EXPECT_EQ(history_by_id(sim.store(), sim.neighbors()), before);
+    ParticleStore s = sim.store();
+    NeighborList l = sim.neighbors();
+    ListPolicy p = policy_for(s, false, sim.skin(), sc.width, sc.height);
+    p.own_by_slot = sim.pairs_owned_by_slot();
+    std::size_t step = 0;
+    for (const double gap : {-1.0, 0.2 * kUm, 0.0, -1.0, 0.0, 0.2 * kUm, 0.2 * kUm})
+      for (const bool resort : {false, true}) {
+        const std::string what = "gap " + std::to_string(gap / kUm) + " um, resort " + (resort ? "yes" : "no") + ", build " + std::to_string(step++);
+        p.loose_gap = gap;
+        rebuild_neighbors(s, l, p, resort);
+        EXPECT_EQ(l.has_loose(), gap >= 0.0) << what;
+        EXPECT_EQ(history_by_id(s, l), before) << what;
+        expect_list_equals(s, l, reference_neighbors(s, p, p.skin), what, p);
+      }
   }
 }
 
