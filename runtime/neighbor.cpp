@@ -1288,7 +1288,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   // carry, re-sort or not), so that none of them is tested per entry (whole 6 ms runs on
   // one thread: the neighbour phase 0.93-0.95 of the run-time flags', with the carry's
   // change below, bits unchanged).
-  auto fill = [&]<bool BySlot, bool RankInc, bool Carry, bool Moved>(std::size_t t) {
+  auto fill = [&]<bool BySlot, bool RankInc, bool Carry, bool Moved, bool Two>(std::size_t t) {
          static_assert(BySlot || !Moved, "only the slot rule's carry looks at the partner's old slot");
          const std::int32_t* const ord = order.data();
          auto oslot = [ord](std::size_t k) __attribute__((always_inline)) {
@@ -1307,7 +1307,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             const auto me = static_cast<std::int32_t>(s.id[i]);
             const auto si = static_cast<std::int32_t>(i);
             std::size_t q = static_cast<std::size_t>(list.pair_start[i]);
-            std::size_t qf = two ? q2 + static_cast<std::size_t>(second_start[i]) : 0;
+            std::size_t qf = Two ? q2 + static_cast<std::size_t>(second_start[i]) : 0;
             // Carry: the old owner is this particle (by id: its owned pairs are those with a
             // larger partner id), or by slot whichever of the two had the smaller old slot.
             // Where it is this particle, its old row is walked alongside (both by partner id).
@@ -1379,7 +1379,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
             auto each = [](std::uint64_t m, auto&& f) __attribute__((always_inline)) {
               for (; m != 0; m &= m - 1) f(static_cast<std::size_t>(__builtin_ctzll(m)));
             };
-            if (!two) {
+            if constexpr (!Two) {
               if constexpr (!BySlot) {
                 for (std::size_t e = below; e < cnt; ++e) mine0(e);  // by id: the tail
               } else if (cnt <= 64) {
@@ -1486,14 +1486,20 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
       double& out;
       ~Timed() { out = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); }
     } timed{t_fill, fill_s[t]};
-    auto go = [&]<bool BySlot, bool RankInc>() {
-      if (!carry) fill.template operator()<BySlot, RankInc, false, false>(t);
+    // (Two parts or one: its own instantiation, so that a one-part list's fill keeps
+    // the loop it had before there were loose parts; 1.3% of a monosized loop.)
+    auto go2 = [&]<bool BySlot, bool RankInc, bool Two>() {
+      if (!carry) fill.template operator()<BySlot, RankInc, false, false, Two>(t);
       else if constexpr (BySlot) {
-        if (moved) fill.template operator()<true, RankInc, true, true>(t);
-        else fill.template operator()<true, RankInc, true, false>(t);
+        if (moved) fill.template operator()<true, RankInc, true, true, Two>(t);
+        else fill.template operator()<true, RankInc, true, false, Two>(t);
       } else {
-        fill.template operator()<false, RankInc, true, false>(t);
+        fill.template operator()<false, RankInc, true, false, Two>(t);
       }
+    };
+    auto go = [&]<bool BySlot, bool RankInc>() {
+      if (two) go2.template operator()<BySlot, RankInc, true>();
+      else go2.template operator()<BySlot, RankInc, false>();
     };
     if (by_slot) {
       if (rank_inc) go.template operator()<true, true>();
