@@ -1168,9 +1168,10 @@ std::size_t Simulation::memory_bytes() const {
   const NeighborList& l = list_;
   t += b(l.start) + b(l.count) + b(l.inc) + b(l.pair_start) + b(l.far_start) + b(l.loose_start) + b(l.pi) + b(l.pj) + b(l.delta) + b(l.partner_id) + b(l.pres) + b(l.lane_off) + b(l.lane_side) + b(l.lane_far) + b(l.lane_start);
   const NeighborScratch& c = scratch_;
-  t += b(c.old_pair_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
+  t += b(c.old_pair_start) + b(c.old_loose_start) + b(c.old_partner_id) + b(c.old_delta) + b(c.ebase) + b(c.pbase) +
        b(c.fbase) + b(c.pos);
-  for (const auto& blk : c.blocks) t += b(blk.items) + b(blk.ids) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask) + b(blk.nfar);
+  for (const auto& blk : c.blocks)
+    t += b(blk.items) + b(blk.ids) + b(blk.offs) + b(blk.below) + b(blk.nown) + b(blk.ownmask) + b(blk.nfar) + b(blk.farmask);
   return t;
 }
 

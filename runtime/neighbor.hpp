@@ -32,6 +32,12 @@
 // classic form of the rule: until some particle has moved more than skin/2, because no pair
 // can then have approached by more than the skin.
 //
+// The pair list may have a second part, whose pairs the build flags by distance: with
+// the attraction the far pairs (beyond R_i + R_j + skin: the attraction alone until the
+// next build), without it the loose ones (apart by more than ListPolicy::loose_gap at
+// the build), so that whole batches of each part take the kernel's cheap paths. Where a
+// pair lies never changes a bit: the sums run in the full list's order.
+//
 // Tangential history lives per pair (`delta`) and is carried across rebuilds and
 // re-sorts by the pair of ids, never by slot.
 //
