@@ -65,6 +65,9 @@ Prepared& prepared(int index) {
   // DEMPACK_BENCH_OWNER: 1 = pairs owned by id, 2 = by slot (the CLI's --pair-owner); else auto.
   const int owner = static_cast<int>(env_or("DEMPACK_BENCH_OWNER", 0));
   opt.pair_owner = owner == 1 ? PairOwner::Id : owner == 2 ? PairOwner::Slot : PairOwner::Auto;
+  // DEMPACK_BENCH_LOOSE_MIN: contact lists get a loose part from this many contact pairs
+  // per disk (EngineOptions::loose_min_pairs_per_disk; 0: always, 1e9: never).
+  opt.loose_min_pairs_per_disk = env_or("DEMPACK_BENCH_LOOSE_MIN", opt.loose_min_pairs_per_disk);
   p.sim = std::make_unique<Simulation>(p.scene, opt);
   p.sim->run_steps(static_cast<std::int64_t>(env_or("DEMPACK_BENCH_WARM_MS", 6.0) * 1e-3 / p.scene.dt));
   return cache.emplace(index, std::move(p)).first->second;
