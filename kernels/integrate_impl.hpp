@@ -123,23 +123,10 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   const std::size_t far_q0 = far_fn ? p.sweep_list->far_q0 : 0;
   std::size_t far_swept = far_fn ? far_q0 / simd::W : 0;
   const std::size_t far_end = far_fn ? p.sweep_list->pair_batches() : 0;
-  // A loose part's rows (contact lists): batches [loose_swept, loose_end) from loose_q0,
-  // with the contact kernel.
-  const bool loose = sweep_fn && p.sweep_list->has_loose();
-  const std::int32_t* __restrict loose_start = loose ? p.sweep_list->loose_start.data() : nullptr;
-  const std::size_t loose_q0 = loose ? p.sweep_list->loose_q0 : 0;
-  std::size_t loose_swept = loose ? loose_q0 / simd::W : 0;
-  const std::size_t loose_end = loose ? p.sweep_list->pair_batches() : 0;
   auto sweep_to = [&](std::size_t upto) __attribute__((always_inline)) {
     if (!sweep_fn) return;
     constexpr std::size_t W = simd::W;
     const std::size_t ahead = upto + kAhead < end ? upto + kAhead : end;
-    if (loose && (loose_q0 + static_cast<std::size_t>(loose_start[upto]) + W - 1) / W > loose_swept) {
-      std::size_t to = (loose_q0 + static_cast<std::size_t>(loose_start[ahead]) + W - 1) / W;
-      to = to < loose_end ? to : loose_end;
-      if (sweep_fn(s, *p.sweep_list, law, loose_swept, to) && p.on_deep) p.on_deep(p.deep_ctx, loose_swept, to);
-      loose_swept = to;
-    }
     if (far_fn && (far_q0 + static_cast<std::size_t>(far_start[upto]) + W - 1) / W > far_swept) {
       std::size_t to = (far_q0 + static_cast<std::size_t>(far_start[ahead]) + W - 1) / W;
       to = to < far_end ? to : far_end;
@@ -367,10 +354,6 @@ Motion finish(ParticleStore& s, const StepParams& p, std::size_t begin, std::siz
   if (far_fn && far_swept < far_end) {
     far_fn(s, *p.sweep_list, law, far_swept, far_end);
     far_swept = far_end;
-  }
-  if (loose && loose_swept < loose_end) {
-    if (sweep_fn(s, *p.sweep_list, law, loose_swept, loose_end) && p.on_deep) p.on_deep(p.deep_ctx, loose_swept, loose_end);
-    loose_swept = loose_end;
   }
   if (wall_over && p.wall_overlap_flag) p.wall_overlap_flag->store(true, std::memory_order_relaxed);
   Motion m;

@@ -408,7 +408,7 @@ void Simulation::rebuild() {
   // pair kernel's batches of pairs apart cheap, but it costs every build (the flags, a
   // second part's rows), which a bed with few pairs per disk does not win back
   // (docs/performance.md, "Session 20"). Only the layout depends on it, no bit.
-  if (opt_.split_loose && !policy_.attraction) {
+  if (opt_.split_loose && !policy_.attraction && (opt_.loose_by_slot || !policy_.own_by_slot)) {
     const double per_disk = store_.n ? static_cast<double>(list_.contact_pairs()) / static_cast<double>(store_.n) : 0.0;
     policy_.loose_gap = list_.builds > 0 && per_disk >= opt_.loose_min_pairs_per_disk ? EngineOptions::kLooseGapOfSkin * policy_.skin : -1.0;
   }
@@ -523,13 +523,15 @@ void Simulation::step() {
   // Every kFusedSample-th step runs them in two phases instead (the same bits), to
   // measure the split of the time between them (PhaseTimes::split).
   constexpr std::int64_t kFusedSample = 128;
-  if (T == 1 && list_.by_slot && steps_ % kFusedSample != 0) {
+  // (Not with a loose part, whose second rows would break up the sweep's order; the
+  // slot rule's lists have one only where EngineOptions::loose_by_slot asks.)
+  if (T == 1 && list_.by_slot && !list_.has_loose() && steps_ % kFusedSample != 0) {
     sweep_deep_ = false;
     sweep_worst_ = Worst{};
     step_params_.sweep_fn = pair_fn_;
     step_params_.sweep_list = &list_;
     step_params_.sweep_b0 = 0;
-    step_params_.sweep_b1 = list_.first_batches();  // a loose part: its own rows, in the same sweep
+    step_params_.sweep_b1 = list_.near_batches();
     step_params_.sweep_far_fn = &kernels::far_pair_kernel;  // a split list's far rows, in the same sweep
     step_params_.on_deep = &Simulation::note_deep;
     step_params_.deep_ctx = this;

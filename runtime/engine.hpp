@@ -72,6 +72,11 @@ struct EngineOptions {
   bool split_loose = true;
   static constexpr double kLooseGapOfSkin = 0.1;
   double loose_min_pairs_per_disk = 3.2;
+  // Under the slot rule too (from kSlotOwnerFrom disks on). Off: there the one-thread
+  // step runs the pair rows and the particles as one sweep, which a second part's rows
+  // break up, and above 32768 disks the flag needs the 64-bit sort keys (paper-poly-soft
+  // at 5e4 disks: loop 1.04, docs/performance.md, "Session 20"). Tests turn it on.
+  bool loose_by_slot = false;
 };
 
 // The effects actually simulated: a scene switch that is on *and* a non-zero parameter.

@@ -305,6 +305,7 @@ TEST(Determinism, LooseContactPartGivesTheSameBits) {
     o.pair_owner = owner;
     o.split_loose = loose;
     o.loose_min_pairs_per_disk = 0.0;  // a loose part at every build after the first
+    o.loose_by_slot = true;
     Simulation sim(sc, init, o);
     EXPECT_FALSE(sim.effects().attraction);
     std::size_t loose_seen = 0, tight_seen = 0;

@@ -966,6 +966,7 @@ TEST(Neighbor, LoosePartCarriesTheHistoryAcrossLayouts) {
     const SceneConfig sc = dense_scene({"attraction.epsilon_min=\"0 uJ\""});
     EngineOptions o{1, true, owner};
     o.loose_min_pairs_per_disk = 0.0;  // a loose part at every build after the first
+    o.loose_by_slot = true;
     Simulation sim(sc, agitated(sc, 0.01, 5), o);
     ASSERT_FALSE(sim.effects().attraction);
     sim.run_steps(300);
