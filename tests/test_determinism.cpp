@@ -235,6 +235,32 @@ TEST(Determinism, OutputEveryStepOrNeverGivesSameHash) {
   fs::remove_all(base);
 }
 
+// A run under one pair-list layout: what must not depend on the layout.
+struct LayoutRun {
+  std::uint64_t hash;
+  std::size_t builds;
+  double peak;
+};
+LayoutRun layout_run(const Simulation& sim) { return LayoutRun{sim.state_hash(), sim.list_builds(), sim.peak_relative_overlap()}; }
+
+// go(threads, owner, layout on) for one and two threads, both owner rules, the layout
+// on and off: every run must equal one thread by id without it.
+template <class Go>
+void expect_layout_changes_no_bit(Go&& go, const char* layout) {
+  const LayoutRun ref = go(1, PairOwner::Id, false);
+  EXPECT_GT(ref.builds, 3u) << "the run must rebuild its lists";
+  for (const int threads : {1, 2})
+    for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot})
+      for (const bool on : {true, false}) {
+        const LayoutRun r = go(threads, owner, on);
+        const std::string what = std::to_string(threads) + " thread(s), owner " + (owner == PairOwner::Id ? "id" : "slot") +
+                                 (on ? std::string(", ") + layout : std::string(", one part"));
+        EXPECT_EQ(hash_hex(r.hash), hash_hex(ref.hash)) << what;
+        EXPECT_EQ(r.builds, ref.builds) << what;
+        EXPECT_EQ(r.peak, ref.peak) << what;
+      }
+}
+
 // With the attraction the pair list keeps the pairs that cannot touch before the next
 // build in a part of their own (ListPolicy::split_far), evaluated by a kernel of the
 // attraction alone. Both owner rules and thread counts, split or not: the same bits,
@@ -242,11 +268,6 @@ TEST(Determinism, OutputEveryStepOrNeverGivesSameHash) {
 TEST(Determinism, SplitFarListGivesTheSameBits) {
   const SceneConfig sc = scene();
   const auto init = agitated(sc);
-  struct Out {
-    std::uint64_t hash;
-    std::size_t builds;
-    double peak;
-  };
   auto go = [&](int threads, PairOwner owner, bool split) {
     EngineOptions o{threads, false};
     o.pair_owner = owner;
@@ -271,19 +292,9 @@ TEST(Determinism, SplitFarListGivesTheSameBits) {
     if (split) {
       EXPECT_GT(far_seen, 10000u) << "the far part must hold most of the attraction's pairs";
     }
-    return Out{sim.state_hash(), sim.list_builds(), sim.peak_relative_overlap()};
+    return layout_run(sim);
   };
-  const Out ref = go(1, PairOwner::Id, false);
-  for (const int threads : {1, 2})
-    for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot})
-      for (const bool split : {true, false}) {
-        const Out r = go(threads, owner, split);
-        const std::string what = std::to_string(threads) + " thread(s), owner " + (owner == PairOwner::Id ? "id" : "slot") +
-                                 (split ? ", split" : ", one part");
-        EXPECT_EQ(hash_hex(r.hash), hash_hex(ref.hash)) << what;
-        EXPECT_EQ(r.builds, ref.builds) << what;
-        EXPECT_EQ(r.peak, ref.peak) << what;
-      }
+  expect_layout_changes_no_bit(go, "split");
 }
 
 // Without the attraction the pair list keeps the pairs apart by more than a tenth of the
@@ -295,11 +306,6 @@ TEST(Determinism, LooseContactPartGivesTheSameBits) {
   const SceneConfig sc = load_scene(kScenes + "paper-mono-hard.toml",
                                     {"particles.count=2200", "box.height=200 um", "particles.seed=3"});
   const auto init = agitated(sc);
-  struct Out {
-    std::uint64_t hash;
-    std::size_t builds;
-    double peak;
-  };
   auto go = [&](int threads, PairOwner owner, bool loose) {
     EngineOptions o{threads, false};
     o.pair_owner = owner;
@@ -326,20 +332,9 @@ TEST(Determinism, LooseContactPartGivesTheSameBits) {
     sim.run_steps(100);
     cont.run_steps(100);
     EXPECT_EQ(hash_hex(cont.state_hash()), hash_hex(sim.state_hash())) << "restored on the other layout";
-    return Out{sim.state_hash(), sim.list_builds(), sim.peak_relative_overlap()};
+    return layout_run(sim);
   };
-  const Out ref = go(1, PairOwner::Id, false);
-  EXPECT_GT(ref.builds, 3u) << "the run must rebuild its lists";
-  for (const int threads : {1, 2})
-    for (const PairOwner owner : {PairOwner::Id, PairOwner::Slot})
-      for (const bool loose : {true, false}) {
-        const Out r = go(threads, owner, loose);
-        const std::string what = std::to_string(threads) + " thread(s), owner " + (owner == PairOwner::Id ? "id" : "slot") +
-                                 (loose ? ", loose part" : ", one part");
-        EXPECT_EQ(hash_hex(r.hash), hash_hex(ref.hash)) << what;
-        EXPECT_EQ(r.builds, ref.builds) << what;
-        EXPECT_EQ(r.peak, ref.peak) << what;
-      }
+  expect_layout_changes_no_bit(go, "loose part");
 }
 
 TEST(Determinism, DifferentSeedsGiveDifferentHashes) {

@@ -131,25 +131,22 @@ void expect_list_equals(const ParticleStore& s, const NeighborList& l,
   // next build) from far_q0, each part in its owners' rows.
   const bool split = p.attraction && p.split_far;
   ASSERT_EQ(l.split(), split) << what;
-  if (split) {
-    ASSERT_EQ(l.far_start.size(), s.n + 1) << what;
-    ASSERT_EQ(l.far_q0 % simd::W, 0u) << what;
-    ASSERT_GE(l.far_q0, l.pairs()) << what;
-    ASSERT_LT(l.far_q0, l.pairs() + simd::W) << what << ": the near part is padded to one batch at most";
-    ASSERT_GE(l.pi.size(), l.far_q0 + l.far_pairs()) << what;
-  }
   // Without the attraction, with a loose part (ListPolicy::loose_gap): the pairs apart by
   // more than loose_gap at the build from loose_q0, the others in [0, pairs()).
   const bool loose = !p.attraction && p.loose_gap >= 0.0;
   ASSERT_EQ(l.has_loose(), loose) << what;
-  if (loose) {
-    ASSERT_EQ(l.loose_start.size(), s.n + 1) << what;
-    ASSERT_EQ(l.loose_q0 % simd::W, 0u) << what;
-    ASSERT_GE(l.loose_q0, l.pairs()) << what;
-    ASSERT_LT(l.loose_q0, l.pairs() + simd::W) << what << ": the first part is padded to one batch at most";
-    ASSERT_GE(l.pi.size(), l.loose_q0 + l.loose_pairs()) << what;
-    ASSERT_LT(l.pi.size(), l.loose_q0 + l.loose_pairs() + simd::W) << what;
-  }
+  // Either second part: n + 1 row offsets, from q0 (a whole batch), right after the
+  // first part padded to one batch at most, and the arrays' end within a batch of its own.
+  auto second_part = [&](const std::vector<std::int32_t>& rows, std::size_t q0, std::size_t count) {
+    ASSERT_EQ(rows.size(), s.n + 1) << what;
+    ASSERT_EQ(q0 % simd::W, 0u) << what;
+    ASSERT_GE(q0, l.pairs()) << what;
+    ASSERT_LT(q0, l.pairs() + simd::W) << what << ": the first part is padded to one batch at most";
+    ASSERT_GE(l.pi.size(), q0 + count) << what;
+    ASSERT_LT(l.pi.size(), q0 + count + simd::W) << what;
+  };
+  if (split) second_part(l.far_start, l.far_q0, l.far_pairs());
+  if (loose) second_part(l.loose_start, l.loose_q0, l.loose_pairs());
   std::size_t real_entries = 0, far_seen = 0, loose_seen = 0;
   // Each side of each pair is named by exactly one full-list entry (the partners are
   // derived from inc and the pair's sides, so this is what ties the two views together).
