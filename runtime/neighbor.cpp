@@ -917,8 +917,7 @@ void rebuild_neighbors(ParticleStore& s, NeighborList& list, const ListPolicy& p
   auto& old_loose_start = scratch.old_loose_start;
   std::swap(old_loose_start, list.loose_start);
   list.loose_start.clear();
-  scratch.old_loose_q0 = list.loose_q0;
-  const std::size_t old_loose_q0 = scratch.old_loose_q0;
+  const std::size_t old_loose_q0 = list.loose_q0;  // (the list's own is rewritten below)
   const bool old_loose = carry && old_loose_start.size() == n + 1;
   std::swap(old_partner_id, list.partner_id);
   std::swap(old_delta, list.delta);

@@ -196,7 +196,6 @@ struct NeighborScratch {
   // The previous list's pair arrays (swapped out at each rebuild).
   std::vector<std::int32_t> old_pair_start;
   std::vector<std::int32_t> old_loose_start;  // and the old loose part's rows (empty if it had none)
-  std::size_t old_loose_q0 = 0;
   std::vector<std::int32_t> old_partner_id;
   avec<double> old_delta;
   struct Block {
